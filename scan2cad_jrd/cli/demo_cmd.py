@@ -6,6 +6,11 @@ from typing import Optional
 
 import typer
 
+from scan2cad_jrd.cli.flags import config_from_flags
+
+#: options that set :class:`~scan2cad_jrd.demo.DemoConfig` fields
+FLAG_FIELDS = {"seed": "seed", "n_objects": "n_objects", "workers": "workers", "progress": "progress"}
+
 app = typer.Typer(no_args_is_help=True)
 
 
@@ -15,6 +20,7 @@ def _fmt(v: Optional[float]) -> str:
 
 @app.command("demo")
 def demo(
+    ctx: typer.Context,
     out: Path = typer.Option(Path("demo_out"), "--out", "-o", help="Output folder (created)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the generated room."),
     model: Optional[Path] = typer.Option(None, "--model", help="Model checkpoint (default: the bundled one)."),
@@ -30,8 +36,7 @@ def demo(
 
     from scan2cad_jrd.demo import DemoConfig, run_demo
 
-    res = run_demo(out, DemoConfig(seed=seed, n_objects=n_objects, workers=workers, progress=progress),
-                   model=model, database=db)
+    res = run_demo(out, config_from_flags(DemoConfig, FLAG_FIELDS, ctx.params), model=model, database=db)
     ev = res.evaluation
     table = Table(title=f"scan2cad demo: {ev.n_found}/{ev.n_truth} objects found ({ev.n_visible} visible), "
                         f"{ev.n_spurious} spurious")

@@ -6,13 +6,18 @@ from typing import Optional
 
 import typer
 
+from scan2cad_jrd.cli.flags import config_from_flags
 from scan2cad_jrd.errors import InputError
+
+#: options that set :class:`~scan2cad_jrd.training.evaluate.EvalConfig` fields
+FLAG_FIELDS = {"fit_points": "fit_points", "shortlist": "shortlist", "do_steps": "do.steps"}
 
 app = typer.Typer(no_args_is_help=True)
 
 
 @app.command("eval")
 def evaluate(
+    ctx: typer.Context,
     model: Path = typer.Argument(..., help="A trained model (model.safetensors written by `scan2cad train`)."),
     output: Path = typer.Option(..., "--output", "-o", help="Folder for tables.md, tables.json, per_target.json."),
     test_preset: Optional[str] = typer.Option(
@@ -29,8 +34,6 @@ def evaluate(
 ) -> None:
     """Evaluate MODEL on its test split: chamfer to the complete ground truth per category (x1e-2),
     scan -> output fidelity on partial scans, Recall@1/5 against the oracle's top-5."""
-    from scan2cad_jrd.cli.train_cmd import _preset_path
-    from scan2cad_jrd.geometry.direct_optimization import DOConfig
     from scan2cad_jrd.training.evaluate import TRACKS, EvalConfig, evaluate_model_file
     from scan2cad_jrd.training.poisson import PoissonConfig
     from scan2cad_jrd.training.recipe import load_recipe
@@ -39,14 +42,10 @@ def evaluate(
     bad = [t for t in chosen if t not in TRACKS]
     if bad or not chosen:
         raise InputError(f"--tracks must list some of {list(TRACKS)}, got {tracks!r}")
-    try:
-        config = EvalConfig(fit_points=fit_points, shortlist=shortlist,
-                            do=DOConfig(steps=do_steps, lr=5e-3, alpha=1.0, patience=10))
-    except ValueError as e:
-        raise InputError(str(e)) from e
+    config = config_from_flags(EvalConfig, FLAG_FIELDS, ctx.params)
     if n_test is not None and n_test < 1:
         raise InputError(f"--n-test must be >= 1, got {n_test}")
-    data = load_recipe(_preset_path(test_preset)).data if test_preset is not None else None
+    data = load_recipe(test_preset).data if test_preset is not None else None
     result = evaluate_model_file(model, output, test_data=data, tracks=chosen, config=config, do=do,
                                  oracle=oracle, poisson=PoissonConfig() if poisson else None, n_test=n_test)
     _print_tables(result.tables)

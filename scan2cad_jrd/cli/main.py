@@ -10,6 +10,7 @@ from typing import List, Optional
 
 import typer
 
+from scan2cad_jrd import __version__
 from scan2cad_jrd.errors import DependencyError, InputError, Scan2CADError, StageError
 
 app = typer.Typer(
@@ -21,8 +22,16 @@ app = typer.Typer(
 )
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"scan2cad {__version__}")
+        raise typer.Exit()
+
+
 @app.callback()
 def _root(
+    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                 help="Print the version and exit."),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Debug logging."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Only warnings and errors."),
 ) -> None:

@@ -7,7 +7,13 @@ from typing import Optional
 
 import typer
 
+from scan2cad_jrd.cli.flags import config_from_flags
 from scan2cad_jrd.errors import InputError
+
+#: options that set :class:`~scan2cad_jrd.photos.colmap.ReconstructConfig` fields
+FLAG_FIELDS = {"max_image_size": "max_image_size", "max_features": "max_features", "matcher": "matcher",
+               "threads": "num_threads", "reuse": "reuse_existing", "densify": "densify",
+               "skip_unreadable": "skip_unreadable", "dense_image_size": "dense.max_image_size"}
 
 
 def _quiet_colmap_unless_verbose() -> None:
@@ -21,35 +27,27 @@ def _quiet_colmap_unless_verbose() -> None:
 
 
 def reconstruct_command(
+    ctx: typer.Context,
     photos: Path = typer.Argument(..., help="Folder of photos (.jpg/.png/...; an optional K.txt)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder (database.db, sparse/0, points_*.ply, report.json)."),
-    sparse_only: bool = typer.Option(False, "--sparse-only", help="Skip the CPU densification."),
+    densify: bool = typer.Option(True, "--densify/--sparse-only", help="Run the CPU densification (--sparse-only: skip it)."),
     max_image_size: int = typer.Option(1600, "--max-image-size", help="Long side (pixels) for feature extraction."),
     max_features: int = typer.Option(4096, "--max-features", help="SIFT features per image."),
     matcher: str = typer.Option("auto", "--matcher", help="auto | exhaustive | sequential."),
     intrinsics: Optional[Path] = typer.Option(None, "--intrinsics", help="K.txt (3x3) to fix the camera."),
     threads: int = typer.Option(-1, "--threads", help="CPU threads for COLMAP (-1: all cores)."),
-    no_reuse: bool = typer.Option(False, "--no-reuse", help="Run SfM even when a sparse/0 model exists."),
+    reuse: bool = typer.Option(True, "--reuse/--no-reuse", help="Reuse an existing sparse/0 model (--no-reuse: run SfM anyway)."),
     skip_unreadable: bool = typer.Option(False, "--skip-unreadable", help="Leave unreadable photos out instead of failing."),
     dense_image_size: int = typer.Option(640, "--dense-image-size", help="Long side (pixels) for the stereo densification."),
 ) -> None:
     """Reconstruct a photo folder and print the registration report."""
-    from scan2cad_jrd.photos import DenseConfig, ReconstructConfig, reconstruct
+    from scan2cad_jrd.photos import ReconstructConfig, reconstruct
 
     _quiet_colmap_unless_verbose()
     if intrinsics is not None and not intrinsics.is_file():
         raise InputError("intrinsics file not found", intrinsics)
-    config = ReconstructConfig(
-        max_image_size=max_image_size,
-        max_features=max_features,
-        num_threads=threads,
-        matcher=matcher,
-        intrinsics_file=None if intrinsics is None else str(intrinsics),
-        reuse_existing=not no_reuse,
-        densify=not sparse_only,
-        dense=DenseConfig(max_image_size=dense_image_size),
-        skip_unreadable=skip_unreadable,
-    )
+    config = config_from_flags(ReconstructConfig, FLAG_FIELDS, ctx.params,
+                               {"intrinsics_file": None if intrinsics is None else str(intrinsics)})
     result = reconstruct(photos, out, config)
     typer.echo(result.report.summary())
     if result.gravity is not None:

@@ -6,18 +6,32 @@ from typing import List, Optional
 
 import typer
 
+from scan2cad_jrd.cli.flags import SOURCE, config_from_flags
+from scan2cad_jrd.config.loader import config_from_mapping
+
 app = typer.Typer(no_args_is_help=True)
+
+#: options of `synth scans` / `synth scenes` that set :class:`~scan2cad_jrd.synth.scanner.ScannerConfig` fields
+SCANNER_FLAGS = {"width": "width", "height": "height"}
 
 _OUT = typer.Option(..., "--out", "-o", help="Output folder (created).")
 _SEED = typer.Option(0, "--seed", help="Set seed; item i uses a seed derived from it (recorded in its JSON).")
 _CATS = typer.Option(None, "--category", "-c", help="Category to draw from (repeatable; default: all).")
 
 
-def _scanner(width: int, height: int, clean: bool):
+def _scanner(params):
     from scan2cad_jrd.synth.noise import NoiseConfig
     from scan2cad_jrd.synth.scanner import ScannerConfig
 
-    return ScannerConfig(width=width, height=height, noise=NoiseConfig.clean() if clean else NoiseConfig())
+    return config_from_flags(ScannerConfig, SCANNER_FLAGS, params,
+                             {"noise": NoiseConfig.clean() if params["clean"] else NoiseConfig()})
+
+
+def _scene_config(category: Optional[List[str]]):
+    from scan2cad_jrd.synth.export import check_categories
+    from scan2cad_jrd.synth.scenes import SceneConfig
+
+    return config_from_mapping(SceneConfig, {"categories": check_categories(category or None)}, SOURCE)
 
 
 def _check_n(n: int) -> None:
@@ -46,6 +60,7 @@ def shapes(
 
 @app.command("scans")
 def scans(
+    ctx: typer.Context,
     n: int = typer.Argument(..., help="Number of scans."),
     out: Path = _OUT,
     category: Optional[List[str]] = _CATS,
@@ -60,11 +75,12 @@ def scans(
     from scan2cad_jrd.synth.export import make_scan_set
 
     _check_n(n)
-    _done(make_scan_set(out, n, category or None, seed, views, _scanner(width, height, clean), floor), "scans")
+    _done(make_scan_set(out, n, category or None, seed, views, _scanner(ctx.params), floor), "scans")
 
 
 @app.command("scenes")
 def scenes(
+    ctx: typer.Context,
     n: int = typer.Argument(..., help="Number of rooms."),
     out: Path = _OUT,
     seed: int = _SEED,
@@ -75,12 +91,10 @@ def scenes(
     clean: bool = typer.Option(False, "--clean", help="No sensor noise."),
 ) -> None:
     """Room scans: PLY + JSON ground truth (poses, categories, source ids) + complete-shape samples."""
-    from scan2cad_jrd.synth.export import check_categories, make_scene_set
-    from scan2cad_jrd.synth.scenes import SceneConfig
+    from scan2cad_jrd.synth.export import make_scene_set
 
     _check_n(n)
-    cfg = SceneConfig(categories=check_categories(category or None))
-    _done(make_scene_set(out, n, seed, views, cfg, _scanner(width, height, clean)), "room scans")
+    _done(make_scene_set(out, n, seed, views, _scene_config(category), _scanner(ctx.params)), "room scans")
 
 
 @app.command("photos")
@@ -95,12 +109,11 @@ def photos(
     category: Optional[List[str]] = _CATS,
 ) -> None:
     """Textured photo sets of rooms: images + cameras.json (K, poses) + gt.json."""
-    from scan2cad_jrd.synth.export import check_categories, make_photo_set
-    from scan2cad_jrd.synth.scenes import SceneConfig
+    from scan2cad_jrd.synth.export import make_photo_set
 
     _check_n(n)
     if image_format.lower() not in ("jpg", "jpeg", "png"):
         raise typer.BadParameter(f"--format must be jpg or png, got {image_format!r}")
-    cfg = SceneConfig(categories=check_categories(category or None))
-    summary = make_photo_set(out, n, seed, images, width, height, scene_config=cfg, image_format=image_format)
+    summary = make_photo_set(out, n, seed, images, width, height, scene_config=_scene_config(category),
+                             image_format=image_format)
     _done(summary, "photo sets")

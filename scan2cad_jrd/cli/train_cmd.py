@@ -1,29 +1,32 @@
-"""`scan2cad train`: run a training preset (pipelines/train_*.toml) end to end."""
+"""`scan2cad train`: run a training preset (built-in ``scan2cad_jrd/presets/training/<name>.toml`` or a
+TOML file) end to end."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Any, Mapping, Optional
 
 import typer
 
-from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.cli.flags import nest
+from scan2cad_jrd.config.loader import merge_tables
 
-PRESETS_DIR = Path(__file__).resolve().parents[2] / "pipelines"
+#: options that override preset values (None: the preset's): option -> the fields it sets
+OVERRIDE_FIELDS = {"steps": ("joint.steps",), "seed": ("joint.seed",), "device": ("joint.device", "pretrain.device")}
 
 
-def _preset_path(preset: str) -> Path:
-    p = Path(preset)
-    if p.is_file():
-        return p
-    cand = PRESETS_DIR / f"train_{preset}.toml"
-    if cand.is_file():
-        return cand
-    known = sorted(q.stem[len("train_"):] for q in PRESETS_DIR.glob("train_*.toml"))
-    raise InputError(f"no such preset (known: {', '.join(known) or 'none'})", preset)
+def preset_overrides(params: Mapping[str, Any]) -> dict:
+    """The nested table of preset values that the given options (not None) override."""
+    out: dict = {}
+    for option, paths in OVERRIDE_FIELDS.items():
+        if params[option] is not None:
+            for path in paths:
+                out = merge_tables(out, nest({option: path}, params))
+    return out
 
 
 def train(
-    preset: str = typer.Argument("cpu_small", help="Preset name (pipelines/train_<name>.toml) or a TOML file."),
+    ctx: typer.Context,
+    preset: str = typer.Argument("cpu_small", help="Built-in preset name (cpu_small, paper) or a TOML file."),
     out: Path = typer.Option(..., "-o", "--out", help="Output folder (model.safetensors, logs, resolved config)."),
     device: Optional[str] = typer.Option(None, help="cpu or cuda (overrides the preset)."),
     steps: Optional[int] = typer.Option(None, help="Joint-training steps (overrides the preset)."),
@@ -34,20 +37,9 @@ def train(
         "instead of pre-training."),
 ) -> None:
     """Train the joint retrieval + deformation model: DF pre-training, then joint training."""
-    from dataclasses import replace
-
     from scan2cad_jrd.training.recipe import load_recipe, run_recipe
 
-    recipe = load_recipe(_preset_path(preset))
-    joint = recipe.joint
-    if steps is not None:
-        joint = replace(joint, steps=steps)
-    if seed is not None:
-        joint = replace(joint, seed=seed)
-    if device is not None:
-        joint = replace(joint, device=device)
-        recipe = replace(recipe, pretrain=replace(recipe.pretrain, device=device))
-    recipe = replace(recipe, joint=joint)
+    recipe = load_recipe(preset, preset_overrides(ctx.params))
     res = run_recipe(recipe, out, cache_dir=cache, init_deformation=init_deformation)
     typer.echo(f"model: {res.model_path}")
     typer.echo("seconds: " + ", ".join(f"{k} {v:.0f}" for k, v in res.seconds.items()))

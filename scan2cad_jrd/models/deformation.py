@@ -72,15 +72,6 @@ class DeformationConfig:
         """A JSON-serialisable dict (tuples as lists)."""
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
-    @classmethod
-    def from_dict(cls, d: dict) -> "DeformationConfig":
-        """Inverse of :meth:`to_dict`; unknown keys are errors."""
-        known = set(cls.__dataclass_fields__)
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown DeformationConfig keys: {sorted(unknown)}")
-        return cls(**d)
-
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
 

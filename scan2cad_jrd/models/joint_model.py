@@ -19,6 +19,7 @@ from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+from scan2cad_jrd.config.loader import config_from_mapping
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.io.atomic import atomic_path
 from scan2cad_jrd.models.deformation import DeformationConfig, DeformationNetwork
@@ -121,11 +122,22 @@ def model_source_indices(path: PathLike, database) -> list:
     return pos
 
 
+def _meta_json(meta: Dict[str, str], key: str, path: PathLike):
+    """The JSON value of metadata ``key``; InputError naming the model file when missing or not JSON."""
+    if key not in meta:
+        raise InputError(f"model metadata has no '{key}'", path)
+    try:
+        return json.loads(meta[key])
+    except json.JSONDecodeError as e:
+        raise InputError(f"model metadata '{key}' is not JSON ({e})", path) from e
+
+
 def load_joint_model(path: PathLike, device="cpu") -> JointModel:
     """Load a :class:`JointModel` (safetensors; nothing is unpickled)."""
     meta = read_joint_metadata(path)
-    rc = RetrievalConfig(**json.loads(meta["retrieval_config"]))
-    dc = DeformationConfig.from_dict(json.loads(meta["deformation_config"]))
+    rc = config_from_mapping(RetrievalConfig, _meta_json(meta, "retrieval_config", path), path, "retrieval_config")
+    dc = config_from_mapping(DeformationConfig, _meta_json(meta, "deformation_config", path), path,
+                             "deformation_config")
     model = JointModel(rc, dc, meta.get("database_checksum", ""))
     try:
         state = load_file(str(path), device="cpu")

@@ -6,7 +6,8 @@ Typical use::
     result = run_batch(["scans/"], "out/", options=RunOptions(resources={"database": db_path}))
     result.ok, result.summary_path, result.index_path
 """
-from scan2cad_jrd.pipeline.config import Pipeline, StageSpec, config_from_mapping, config_hash, load_pipeline
+from scan2cad_jrd.config.loader import config_from_mapping
+from scan2cad_jrd.pipeline.config import Pipeline, StageSpec, config_hash, load_pipeline
 from scan2cad_jrd.pipeline.executors import DaskExecutor, Executor, LocalExecutor, SerialExecutor
 from scan2cad_jrd.pipeline.items import Item, discover_items
 from scan2cad_jrd.pipeline.jobs import ItemJob, ItemStatus, StageStatus, run_item

@@ -27,6 +27,7 @@ from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+from scan2cad_jrd.config.loader import config_from_mapping
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.io.atomic import atomic_path, write_json_atomic
 from scan2cad_jrd.models.deformation import DeformationConfig, DeformationNetwork
@@ -146,9 +147,10 @@ def load_deformation_model(path: PathLike, device: Union[str, torch.device] = "c
     try:
         with safe_open(str(path), framework="pt") as f:
             metadata = f.metadata() or {}
-        config = DeformationConfig.from_dict(json.loads(metadata["config"]))
+        config_json = json.loads(metadata["config"])
     except Exception as exc:  # missing metadata key, bad JSON or not a safetensors file
         raise InputError(f"not a deformation model file ({exc})", path) from exc
+    config = config_from_mapping(DeformationConfig, config_json, path, "config")
     model = DeformationNetwork(config)
     load_state_dict(path, model)
     return model.to(device).eval()

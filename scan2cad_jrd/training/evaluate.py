@@ -39,6 +39,7 @@ from typing import Dict, NamedTuple, Optional, Sequence
 import numpy as np
 import torch
 
+from scan2cad_jrd.config.loader import config_from_mapping
 from scan2cad_jrd.geometry.chamfer import chamfer_distance, one_sided_chamfer
 from scan2cad_jrd.geometry.deform import deform_samples, take_sources
 from scan2cad_jrd.geometry.direct_optimization import DOConfig, direct_optimize
@@ -580,16 +581,17 @@ def load_model_for_eval(path, cache_dir=None) -> LoadedModel:
 
     from scan2cad_jrd.errors import InputError
     from scan2cad_jrd.models.joint_model import load_joint_model, model_source_indices, read_joint_metadata
-    from scan2cad_jrd.training.recipe import RecipeConfig, _build, open_database
+    from scan2cad_jrd.training.recipe import RecipeConfig, open_database
 
     path = Path(path)
     meta = read_joint_metadata(path)
     if "recipe" not in meta:
         raise InputError("model has no training recipe in its metadata (not written by `scan2cad train`?)", path)
     try:
-        recipe = _build(RecipeConfig, json.loads(meta["recipe"]), "recipe")
-    except (ValueError, TypeError) as e:
+        recipe_json = json.loads(meta["recipe"])
+    except json.JSONDecodeError as e:
         raise InputError(f"unreadable recipe metadata ({e})", path) from e
+    recipe = config_from_mapping(RecipeConfig, recipe_json, path, "recipe")
     db = open_database(recipe.data, cache_dir)
     keep = np.asarray(model_source_indices(path, db), np.int64)
     model = load_joint_model(path)

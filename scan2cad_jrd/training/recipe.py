@@ -14,18 +14,20 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Optional, Sequence, Tuple
+from typing import Any, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
 
-from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.config.loader import load_config
+from scan2cad_jrd.errors import PathLike
 from scan2cad_jrd.io.atomic import atomic_path, write_json_atomic
 from scan2cad_jrd.models.deformation import DeformationConfig, DeformationNetwork, n_parts_of
 from scan2cad_jrd.models.inference import SourceIndex, subsample_geometry
 from scan2cad_jrd.models.joint_model import JointModel, RetrievalConfig, save_joint_model
+from scan2cad_jrd.presets import TRAINING, resolve_preset
 from scan2cad_jrd.training.joint import JointConfig, train_joint
 from scan2cad_jrd.training.pretrain import PretrainConfig, pretrain_deformation
 from scan2cad_jrd.training.targets import TargetConfig, TargetSet, make_targets
@@ -62,8 +64,13 @@ class DataConfig:
 class RecipeConfig:
     """A whole training run: data, architecture, DF pre-training and joint training.
 
-    train_source_samples : source samples used while training (0: all the database holds; the
-    saved model works with any number).
+    name : a label, recorded with the model. data, retrieval, pretrain, joint : the sub-configs
+    (tables ``[data]``, ``[data.targets]``, ``[retrieval]``, ``[pretrain]``, ``[joint]`` of a preset).
+    encoder_widths, encoder_head, alpha : the deformation network's target PointNet and raw-output
+    scale (see :class:`~scan2cad_jrd.models.deformation.DeformationConfig`; its part counts come
+    from the database). train_source_samples : source samples used while training (0: all the
+    database holds; the saved model works with any number). threads : torch CPU threads (0: torch's
+    default).
     """
 
     name: str = "cpu_small"
@@ -83,44 +90,15 @@ class RecipeConfig:
         return d
 
 
-def _build(cls, d: dict, where: str):
-    """Dataclass ``cls`` from dict ``d``, nested dataclasses included; unknown keys are errors."""
-    known = {f.name: f for f in fields(cls)}
-    unknown = set(d) - set(known)
-    if unknown:
-        raise InputError(f"unknown keys {sorted(unknown)} in [{where}]")
-    kwargs = {}
-    defaults = cls()
-    for k, v in d.items():
-        cur = getattr(defaults, k)
-        if hasattr(cur, "__dataclass_fields__") and isinstance(v, dict):
-            kwargs[k] = _build(type(cur), v, f"{where}.{k}")
-        elif isinstance(cur, tuple) and isinstance(v, list):
-            kwargs[k] = tuple(v)
-        else:
-            kwargs[k] = v
-    try:
-        return replace(defaults, **kwargs)
-    except (TypeError, ValueError) as e:
-        raise InputError(f"bad value in [{where}]: {e}") from e
+def load_recipe(preset: PathLike, overrides: Optional[Mapping[str, Any]] = None) -> RecipeConfig:
+    """A training preset: a TOML file, or the name of a built-in preset (``"cpu_small"``,
+    ``"paper"``: ``scan2cad_jrd/presets/training/<name>.toml``), as a :class:`RecipeConfig`.
 
-
-def load_recipe(path, overrides: Optional[dict] = None) -> RecipeConfig:
-    """Read a TOML preset (``pipelines/train_*.toml``) into a :class:`RecipeConfig`."""
-    import tomllib
-
-    p = Path(path)
-    if not p.is_file():
-        raise InputError("no such training preset", p)
-    try:
-        d = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"not valid TOML ({e})", p) from e
-    d.update(overrides or {})
-    try:
-        return _build(RecipeConfig, d, "preset")
-    except InputError as e:
-        raise InputError(e.reason, p) from e
+    The file holds the values that differ from the defaults; ``overrides`` (a nested mapping such as
+    ``{"joint": {"steps": 10}}``) apply on top. Unknown keys and wrong types are InputError naming
+    the file and the key (see :mod:`scan2cad_jrd.config.loader`).
+    """
+    return load_config(RecipeConfig, resolve_preset(TRAINING, preset), overrides, what="training preset")
 
 
 def open_database(data: DataConfig, cache_dir=None):

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import List, Sequence
+from typing import List, Sequence, Tuple
 
 import numpy as np
 import trimesh
@@ -38,7 +38,7 @@ class TargetConfig:
 
     n_points: int = 2048
     partial_fraction: float = 0.5
-    views: tuple = (1, 3)
+    views: Tuple[int, int] = (1, 3)
     scan_width: int = 160
     scan_height: int = 120
     yaw_jitter_deg: float = 10.0

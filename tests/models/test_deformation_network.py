@@ -5,6 +5,8 @@ import numpy as np
 import pytest
 import torch
 
+from scan2cad_jrd.config.loader import config_from_mapping
+from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.geometry.deform import deform_samples, params_from_raw
 from scan2cad_jrd.models.deformation import DeformationConfig, DeformationNetwork, n_parts_of
 from scan2cad_jrd.structures import collate_sources
@@ -126,9 +128,9 @@ def test_mismatched_batch_and_config_round_trip():
     with pytest.raises(ValueError, match="source_ids"):
         net(_targets(2), torch.tensor([0]), batch)
     cfg = net.config
-    assert DeformationConfig.from_dict(cfg.to_dict()) == cfg
-    with pytest.raises(ValueError, match="unknown"):
-        DeformationConfig.from_dict({**cfg.to_dict(), "depth": 3})
+    assert config_from_mapping(DeformationConfig, cfg.to_dict()) == cfg
+    with pytest.raises(InputError, match="unknown key 'depth'"):
+        config_from_mapping(DeformationConfig, {**cfg.to_dict(), "depth": 3})
 
 
 def test_paper_sized_network_runs():

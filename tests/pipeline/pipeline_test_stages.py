@@ -200,9 +200,12 @@ def make_registry() -> StageRegistry:
 
 
 def write_pipeline(path: Path, stages, settings: Optional[dict] = None, accepts=("scan",), name: str = "test") -> Path:
-    """Write a pipeline TOML (tiny writer for flat tables of numbers, strings, bools and lists)."""
+    """Write a pipeline TOML (tiny writer for tables of numbers, strings, bools, lists and nested
+    tables, written inline: ``filter = { voxel_size = 0.02 }``)."""
 
     def val(v):
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {val(x)}" for k, x in v.items()) + " }"
         if isinstance(v, bool):
             return "true" if v else "false"
         if isinstance(v, str):

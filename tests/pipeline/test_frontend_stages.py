@@ -181,7 +181,7 @@ def test_segment_can_use_given_labels(tmp_path):
     room = synthetic_room_scan(0, keep_labels=True)
     write_points(tmp_path / "scans" / "room.ply", room.cloud)
     pipe = write_pipeline(tmp_path / "p.toml", ["read", "segment", "canonicalise"],
-                          {"segment": {"instance_attribute": "instance", "min_cluster_points": 100}})
+                          {"segment": {"instance_attribute": "instance", "cluster": {"min_cluster_points": 100}}})
     res = run_batch([tmp_path / "scans"], tmp_path / "out", pipeline=pipe, options=QUIET)
     assert res.ok, res.statuses[0].error
     _, entries = _objects(tmp_path / "out", "room", "03_canonicalise")
@@ -198,15 +198,19 @@ def test_builtin_pipelines_resolve_and_settings_are_strict(tmp_path):
     scan = load_pipeline("scan_to_cad", reg)
     assert [s.name for s in scan.stages][:5] == FRONT
     assert load_pipeline("segmented_objects_to_cad", reg).accepts == ("objects", "scan")
-    good = write_pipeline(tmp_path / "good.toml", FRONT, {"denoise": {"units": "mm", "voxel_size": 0.02},
-                                                          "support": {"up_hint": "+z", "margin": 0.03}})
+    good = write_pipeline(tmp_path / "good.toml", FRONT, {"denoise": {"units": {"units": "mm"}, "filter": {"voxel_size": 0.02}},
+                                                          "support": {"detect": {"up_hint": "+z"}, "margin": 0.03}})
     p = load_pipeline(good, reg)
     cfg = {s.name: s.config for s in p.stages}
-    assert cfg["denoise"].units == "mm" and cfg["denoise"].voxel_size == 0.02
-    assert cfg["support"].margin == 0.03 and cfg["support"].distance_threshold == 0.02
+    assert cfg["denoise"].units.units == "mm" and cfg["denoise"].filter.voxel_size == 0.02
+    assert cfg["denoise"].filter.statistical_nb_neighbors == 20  # the rest: defaults
+    assert cfg["support"].margin == 0.03 and cfg["support"].detect.up_hint == "+z"
+    assert cfg["support"].detect.distance_threshold == 0.02
     for bad, match in (({"denoise": {"bogus": 1}}, "unknown key 'stages.denoise.bogus'"),
-                       ({"denoise": {"units": "km"}}, "units"),
-                       ({"segment": {"eps": -1.0}}, "eps"),
+                       ({"denoise": {"filter": {"bogus": 1}}}, "unknown key 'stages.denoise.filter.bogus'"),
+                       ({"denoise": {"voxel_size": 0.02}}, "unknown key 'stages.denoise.voxel_size'"),
+                       ({"denoise": {"units": {"units": "km"}}}, "units"),
+                       ({"segment": {"cluster": {"eps": -1.0}}}, "eps"),
                        ({"canonicalise": {"min_points": 1}}, "min_points")):
         path = write_pipeline(tmp_path / "bad.toml", FRONT, bad)
         with pytest.raises(InputError, match=match) as e:

@@ -1,68 +1,17 @@
-"""Pipeline files: strict mapping onto stage configs, resolved configs, availability of stages."""
+"""Pipeline files: strict mapping onto stage configs, resolved configs, availability of stages.
+(The mapping rules themselves: tests/config/test_config_loader.py.)"""
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Optional, Tuple
 
 import pytest
 from pipeline_test_stages import CopyStage, make_registry, write_pipeline
 
 from scan2cad_jrd.errors import InputError
-from scan2cad_jrd.pipeline.config import (builtin_pipelines_dir, config_from_mapping, config_hash, config_to_json,
-                                          load_pipeline)
+from scan2cad_jrd.pipeline.config import builtin_pipelines_dir, config_hash, load_pipeline
 from scan2cad_jrd.pipeline.registry import KNOWN_STAGE_MODULES, StageRegistry, default_registry
 from scan2cad_jrd.pipeline.stage import Stage, StageResult
-
-
-@dataclass(frozen=True)
-class Inner:
-    k: int = 3
-
-
-@dataclass(frozen=True)
-class Cfg:
-    a: float = 1.0
-    n: int = 2
-    flag: bool = False
-    mode: Literal["fast", "slow"] = "fast"
-    xyz: Tuple[float, float, float] = (0.0, 0.0, 0.0)
-    many: Tuple[int, ...] = ()
-    name: Optional[str] = None
-    inner: Inner = field(default_factory=Inner)
-
-    def __post_init__(self) -> None:
-        if self.n < 0:
-            raise ValueError("n must be >= 0")
-
-
-def test_mapping_fills_defaults_and_converts():
-    cfg = config_from_mapping(Cfg, {"a": 3, "xyz": [1, 2, 3], "many": [4, 5], "inner": {"k": 7}}, "p.toml")
-    assert cfg == Cfg(a=3.0, xyz=(1.0, 2.0, 3.0), many=(4, 5), inner=Inner(7))
-    assert isinstance(cfg.a, float) and isinstance(cfg.xyz, tuple)
-    assert config_to_json(cfg) == {"a": 3.0, "n": 2, "flag": False, "mode": "fast", "xyz": [1.0, 2.0, 3.0],
-                                   "many": [4, 5], "name": None, "inner": {"k": 7}}
-
-
-@pytest.mark.parametrize("values, needle", [
-    ({"b": 1}, "unknown key 'stages.x.b'"),
-    ({"inner": {"q": 1}}, "unknown key 'stages.x.inner.q'"),
-    ({"a": "fast"}, "stages.x.a: expected float"),
-    ({"n": 1.5}, "stages.x.n: expected int"),
-    ({"n": True}, "stages.x.n: expected int"),
-    ({"flag": 1}, "stages.x.flag: expected bool"),
-    ({"mode": "medium"}, "stages.x.mode: must be one of"),
-    ({"xyz": [1, 2]}, "stages.x.xyz: expected a list of 3"),
-    ({"many": [1, "2"]}, "stages.x.many[1]: expected int"),
-    ({"inner": 3}, "stages.x.inner: expected a table"),
-    ({"n": -1}, "n must be >= 0"),
-])
-def test_mapping_rejects_bad_values_naming_file_and_key(values, needle):
-    with pytest.raises(InputError) as e:
-        config_from_mapping(Cfg, values, Path("some/pipe.toml"), "stages.x")
-    assert e.value.path == "some/pipe.toml"
-    assert needle in str(e.value) and "some/pipe.toml" in str(e.value)
 
 
 def test_config_hash_changes_with_any_setting():
@@ -145,11 +94,22 @@ def test_builtin_pipelines_name_known_stages_and_valid_settings(name):
     assert pipe.name == name
 
 
+EXAMPLES = Path(__file__).resolve().parents[2] / "pipelines"
+
+
 def test_example_pipelines_are_valid():
-    files = sorted((builtin_pipelines_dir() / "examples").glob("*.toml"))
-    assert files
+    files = [f for f in sorted(EXAMPLES.glob("*.toml")) if not f.name.startswith("train_")]
+    assert len(files) >= 3
     for f in files:
-        load_pipeline(f, _registry_with_every_known_stage())
+        pipe = load_pipeline(f, _registry_with_every_known_stage())
+        assert pipe.name == tomllib.loads(f.read_text())["pipeline"]["name"]
+
+
+def test_builtin_pipelines_are_package_data_not_repository_files():
+    folder = builtin_pipelines_dir()
+    assert folder.parent.name == "presets" and folder.parents[1].name == "scan2cad_jrd"
+    assert {p.stem for p in folder.glob("*.toml")} == {"scan_to_cad", "photos_to_cad", "segmented_objects_to_cad"}
+    assert not list(EXAMPLES.glob("scan_to_cad.toml"))  # the repository's pipelines/ holds examples only
 
 
 def test_builtin_pipeline_with_missing_stage_says_not_available():

@@ -32,6 +32,7 @@ from scan2cad_jrd.errors import InputError, PathLike, StageError
 from scan2cad_jrd.frontend.denoise import DenoiseConfig
 from scan2cad_jrd.frontend.segment import SegmentConfig
 from scan2cad_jrd.frontend.support import SupportConfig
+from scan2cad_jrd.frontend.units import UnitsConfig
 from scan2cad_jrd.io.atomic import write_json_atomic
 from scan2cad_jrd.pipeline.artifacts import ObjectEntry, read_cloud, read_objects, write_cloud, write_objects
 from scan2cad_jrd.pipeline.stage import Stage, StageInputs, StageResult
@@ -115,25 +116,21 @@ def _latest_cloud(inputs: StageInputs) -> PointCloud:
 
 
 @dataclass(frozen=True)
-class DenoiseStageConfig(DenoiseConfig):
-    """:class:`~scan2cad_jrd.frontend.denoise.DenoiseConfig` (metres) plus:
-
-    units : "auto" (detect mm/cm from the extent, see :mod:`scan2cad_jrd.frontend.units`), or force
-        "m" | "cm" | "mm"; apply_suggested_units : in "auto" mode use the detected unit (else warn
-        only); min_points : fewer input or remaining points is an error.
+class DenoiseStageConfig:
+    """units : how the scan's length unit is found (``[stages.denoise.units]``, a
+    :class:`~scan2cad_jrd.frontend.units.UnitsConfig`: ``units = "auto"`` detects mm/cm from the
+    extent, or force "m" | "cm" | "mm"); filter : voxel downsampling and outlier removal in metres
+    (``[stages.denoise.filter]``, a :class:`~scan2cad_jrd.frontend.denoise.DenoiseConfig`);
+    min_points : fewer input or remaining points is an error.
     """
 
-    units: str = "auto"
-    apply_suggested_units: bool = True
+    units: UnitsConfig = UnitsConfig()
+    filter: DenoiseConfig = DenoiseConfig()
     min_points: int = 10
 
     def __post_init__(self) -> None:
-        super().__post_init__()
         if self.min_points < 1:
             raise ValueError(f"min_points must be >= 1, got {self.min_points}")
-        from scan2cad_jrd.frontend.units import UnitsConfig
-
-        UnitsConfig(units=self.units)  # validates the unit name
 
 
 class DenoiseStage(Stage):
@@ -146,14 +143,14 @@ class DenoiseStage(Stage):
 
     def run(self, inputs: StageInputs, config: DenoiseStageConfig, workspace) -> StageResult:
         from scan2cad_jrd.frontend.denoise import denoise
-        from scan2cad_jrd.frontend.units import UnitsConfig, resolve_units
+        from scan2cad_jrd.frontend.units import resolve_units
 
         cloud = _latest_cloud(inputs)
         if len(cloud) < config.min_points:
             raise _too_few(inputs, len(cloud), config.min_points)
-        units = resolve_units(cloud, UnitsConfig(units=config.units, apply_suggested=config.apply_suggested_units))
+        units = resolve_units(cloud, config.units)
         frame = ScanFrame(units.metric_from_input, None)
-        res = denoise(_metric(cloud, frame), config)
+        res = denoise(_metric(cloud, frame), config.filter)
         if len(res.kept_index) < config.min_points:
             raise StageError(self.name, f"denoising left {len(res.kept_index)} of {len(cloud)} points "
                              f"(need at least {config.min_points}); counts {res.counts}", item=inputs.item.name)
@@ -171,18 +168,18 @@ class DenoiseStage(Stage):
 
 
 @dataclass(frozen=True)
-class SupportStageConfig(SupportConfig):
-    """:class:`~scan2cad_jrd.frontend.support.SupportConfig` (metres, degrees) plus:
-
+class SupportStageConfig:
+    """detect : floor, wall and ceiling detection (``[stages.support.detect]``, a
+    :class:`~scan2cad_jrd.frontend.support.SupportConfig`, metres and degrees);
     margin : removal band around floor, walls and ceiling; 0 uses the noise-adaptive bands of the
         detection (or its threshold); min_points : fewer points left after the removal is "no object".
     """
 
+    detect: SupportConfig = SupportConfig()
     margin: float = 0.0
     min_points: int = 10
 
     def __post_init__(self) -> None:
-        super().__post_init__()
         if self.margin < 0 or self.min_points < 1:
             raise ValueError(f"margin must be >= 0 and min_points >= 1, got {self.margin}, {self.min_points}")
 
@@ -205,7 +202,7 @@ class SupportStage(Stage):
         cloud = _latest_cloud(inputs)
         frame = latest_frame(inputs)
         metric = _metric(cloud, frame)
-        sup = find_support(metric, config)
+        sup = find_support(metric, config.detect)
         off = remove_support(metric, sup, config.margin or None)
         gravity = sup.gravity_from_input @ frame.metric_from_input
         n_left = len(off.kept_index)
@@ -229,14 +226,15 @@ class SupportStage(Stage):
 
 
 @dataclass(frozen=True)
-class SegmentStageConfig(SegmentConfig):
-    """:class:`~scan2cad_jrd.frontend.segment.SegmentConfig` (metres, gravity frame) plus:
-
+class SegmentStageConfig:
+    """cluster : instance clustering (``[stages.segment.cluster]``, a
+    :class:`~scan2cad_jrd.frontend.segment.SegmentConfig`, metres, gravity frame);
     instance_attribute : when the cloud carries this per-point attribute, its labels (>= 0) are the
-        instances (those with at least ``min_cluster_points`` points) and clustering is skipped;
-        "" (default) always clusters.
+        instances (those with at least ``cluster.min_cluster_points`` points) and clustering is
+        skipped; "" (default) always clusters.
     """
 
+    cluster: SegmentConfig = SegmentConfig()
     instance_attribute: str = ""
 
 
@@ -258,14 +256,15 @@ class SegmentStage(Stage):
         attr = config.instance_attribute
         if attr and attr in cloud.attributes:
             seg = instances_from_attribute(seg_cloud, attr)
-            keep = [i for i, idx in enumerate(seg.instances) if len(idx) >= config.min_cluster_points]
+            min_points = config.cluster.min_cluster_points
+            keep = [i for i, idx in enumerate(seg.instances) if len(idx) >= min_points]
             instances, ids = [seg.instances[i] for i in keep], [seg.ids[i] for i in keep]
             if len(keep) < len(seg.instances):
                 seg.warnings.append(f"{len(seg.instances) - len(keep)} labelled instance(s) with fewer than "
-                                    f"min_cluster_points={config.min_cluster_points} points dropped")
+                                    f"min_cluster_points={min_points} points dropped")
             method = f"attribute:{attr}"
         else:
-            seg = segment_instances(seg_cloud, config)
+            seg = segment_instances(seg_cloud, config.cluster)
             instances, ids = list(seg.instances), list(seg.ids)
             method = "dbscan"
         warnings = list(seg.warnings)
