@@ -7,8 +7,9 @@ Rules (each an :class:`~scan2cad_jrd.errors.InputError` naming the source file a
 * every value is checked against its field's annotation: ``bool``, ``int`` (no bools, no floats),
   ``float`` (ints accepted and converted; finite only), ``str``, ``Path`` (from a string),
   ``Literal[...]``, ``Optional[...]`` / ``Union[...]``, ``Tuple[T, ...]``, ``Tuple[A, B]`` (exact
-  length), bare ``tuple`` / ``list`` (a list of any values), ``Dict[K, V]`` and nested dataclasses
-  (a table); TOML lists become tuples where the field is a tuple;
+  length), bare ``tuple`` / ``list`` (a list of any values), ``Dict[K, V]``, ``numpy.ndarray``
+  (nested lists of numbers, as float64; the dataclass checks the shape) and nested dataclasses (a table); TOML lists
+  become tuples where the field is a tuple;
 * a table for a nested dataclass overrides the field's *default value* (not the nested class's own
   defaults): ``[pretrain] steps = 600`` changes only ``steps`` of ``RecipeConfig().pretrain``;
 * missing required fields and values the dataclass's ``__post_init__`` rejects are errors.
@@ -25,6 +26,8 @@ import types
 import typing
 from pathlib import Path
 from typing import Any, Dict, Mapping, Optional, Union
+
+import numpy as np
 
 from scan2cad_jrd.errors import InputError, PathLike
 
@@ -113,6 +116,12 @@ def convert_value(value: Any, tp: Any, where: str, source: Optional[PathLike], b
     elif tp is Path:
         if isinstance(value, (str, Path)):
             return Path(value)
+    elif tp is np.ndarray:
+        if isinstance(value, (list, tuple, np.ndarray)):
+            try:
+                return np.asarray(value, dtype=np.float64)
+            except (TypeError, ValueError) as e:
+                raise InputError(f"{where}: expected an array of numbers ({e})", source) from e
     elif isinstance(tp, type):
         if isinstance(value, tp):
             return value

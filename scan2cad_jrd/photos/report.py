@@ -4,8 +4,13 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Dict, List, Optional
 
+from scan2cad_jrd.config.loader import config_from_mapping
+from scan2cad_jrd.errors import PathLike
+
 #: The timed steps, in pipeline order.
 STEPS = ("check", "extract", "match", "map", "filter", "densify", "gravity")
+#: The derived counts :meth:`RegistrationReport.to_json` adds to the fields.
+DERIVED = ("n_found", "n_used", "n_registered", "registered_fraction", "total_seconds")
 
 
 @dataclass
@@ -89,10 +94,10 @@ class RegistrationReport:
         return d
 
     @classmethod
-    def from_json(cls, d: dict) -> "RegistrationReport":
-        """Inverse of :meth:`to_json` (derived counts are recomputed, unknown keys ignored)."""
-        names = set(cls.__dataclass_fields__)
-        return cls(**{k: v for k, v in d.items() if k in names})
+    def from_json(cls, d: dict, source: Optional[PathLike] = None) -> "RegistrationReport":
+        """Inverse of :meth:`to_json` (the derived counts are recomputed), through the strict
+        loader: other unknown keys and wrong types are InputError naming ``source``."""
+        return config_from_mapping(cls, {k: v for k, v in d.items() if k not in DERIVED}, source)
 
     def summary(self) -> str:
         """A few human-readable lines."""

@@ -23,6 +23,7 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
+from scan2cad_jrd.config.loader import config_from_mapping
 from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.io.atomic import atomic_path, write_json_atomic
 from scan2cad_jrd.structures import ObjectResult, PointCloud
@@ -174,8 +175,9 @@ def read_results(path: PathLike) -> List[ResultEntry]:
     out = []
     for i, d in enumerate(data.get("objects", [])):
         try:
-            r = dict(d["result"])
-            out.append(ResultEntry(instance=int(d["instance"]), points=str(d["points"]), result=ObjectResult(**r)))
+            instance, points, result = int(d["instance"]), str(d["points"]), d["result"]
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(f"objects[{i}] is malformed ({e})", path) from e
+        r = config_from_mapping(ObjectResult, result, path, f"objects[{i}].result")
+        out.append(ResultEntry(instance=instance, points=points, result=r))
     return out

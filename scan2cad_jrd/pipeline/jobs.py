@@ -16,7 +16,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Tuple
 
-from scan2cad_jrd.errors import InputError, StageError
+from scan2cad_jrd.config.loader import config_from_mapping
+from scan2cad_jrd.errors import InputError, PathLike, StageError
 from scan2cad_jrd.io.atomic import atomic_path, write_json_atomic
 from scan2cad_jrd.pipeline.config import Pipeline, StageSpec
 from scan2cad_jrd.pipeline.items import Item
@@ -92,10 +93,9 @@ class ItemStatus:
         return d
 
     @classmethod
-    def from_json(cls, d: Mapping[str, Any]) -> "ItemStatus":
-        stages = [StageStatus(**s) for s in d.get("stages", [])]
-        keys = {"item", "kind", "pipeline", "ok", "error", "published", "seconds"}
-        return cls(stages=stages, **{k: d[k] for k in keys if k in d})
+    def from_json(cls, d: Mapping[str, Any], source: Optional[PathLike] = None) -> "ItemStatus":
+        """Inverse of :meth:`to_json` (``state`` is derived from ``ok``), through the strict loader."""
+        return config_from_mapping(cls, {k: v for k, v in d.items() if k != "state"}, source)
 
 
 def failed_status(job: ItemJob, stage: str, exc_type: str, message: str) -> ItemStatus:

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, Literal, Optional, Tuple, Union
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import save_file
@@ -16,6 +17,10 @@ from scan2cad_jrd.config.loader import (config_from_mapping, config_to_json, con
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.models.default import DEFAULT_MODEL
 from scan2cad_jrd.models.joint_model import FORMAT, RetrievalConfig, load_joint_model, read_joint_metadata
+from scan2cad_jrd.photos.report import RegistrationReport
+from scan2cad_jrd.pipeline.artifacts import ResultEntry, read_results, write_results
+from scan2cad_jrd.pipeline.jobs import ItemStatus, StageStatus
+from scan2cad_jrd.structures import ObjectResult
 from scan2cad_jrd.training.pretrain import PretrainConfig
 from scan2cad_jrd.training.recipe import RecipeConfig, load_recipe
 
@@ -218,3 +223,39 @@ def test_bad_model_metadata_is_an_input_error_naming_the_file(tmp_path):
     save_file({"x": torch.zeros(1)}, str(path), metadata={"format": FORMAT, "retrieval_config": json.dumps(rc)})
     with pytest.raises(InputError, match="model metadata has no 'deformation_config'"):
         load_joint_model(path)
+
+
+# ------------------------------------------------------------------ records read back from JSON
+
+
+def test_results_file_round_trip_and_bad_values_name_the_file_and_key(tmp_path):
+    res = ObjectResult(source_id="chair-1", part_parameters=np.array([[0, 0, 0, 1, 1, 1.0]]), category="chair",
+                       fit={"chamfer": 0.5}, runners_up=["chair-2"], instance_id=3)
+    path = write_results(tmp_path / "results.json", [ResultEntry(3, "objects/03.npz", res)])
+    (back,) = read_results(path)
+    assert back.instance == 3 and back.points == "objects/03.npz"
+    np.testing.assert_array_equal(back.result.part_parameters, res.part_parameters)
+    assert back.result.part_parameters.dtype == np.float64
+    assert (back.result.fit, back.result.runners_up, back.result.instance_id) == ({"chamfer": 0.5}, ["chair-2"], 3)
+    doc = json.loads(path.read_text())
+    doc["objects"][0]["result"]["fit"] = {"chamfer": "big"}
+    path.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match=r"objects\[0\].result.fit.chamfer: expected float") as e:
+        read_results(path)
+    assert e.value.path == str(path)
+    doc["objects"][0]["result"] = {"source_id": "x", "part_parameters": [[1, 2]]}
+    path.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match=r"objects\[0\].result: part_parameters"):
+        read_results(path)
+
+
+def test_status_and_report_records_read_back_strictly():
+    st = ItemStatus("room", "scan", "scan_to_cad", True, [StageStatus("read", "01_read", "done", 1.5, "", {"n": 3})],
+                    published=["result.json"], seconds=2.0)
+    assert ItemStatus.from_json(json.loads(json.dumps(st.to_json()))) == st
+    with pytest.raises(InputError, match=r"stages\[0\].seconds: expected float"):
+        ItemStatus.from_json({**st.to_json(), "stages": [{"name": "r", "dir": "d", "state": "done", "seconds": "1"}]})
+    rep = RegistrationReport(images_found=["a.jpg"], timings={"map": 1.0})
+    assert RegistrationReport.from_json(rep.to_json()) == rep
+    with pytest.raises(InputError, match="unknown key 'bogus'"):
+        RegistrationReport.from_json({**rep.to_json(), "bogus": 1}, "report.json")
