@@ -48,14 +48,14 @@ def resolve_pipeline_path(spec: PathLike) -> Path:
     return resolve_preset(PIPELINES, spec)
 
 
-# ---------------------------------------------------------------------------------------------
-# pipelines
-
-
 def config_hash(stage_name: str, config: Any) -> str:
     """SHA-256 of the stage name and its resolved config (canonical JSON): what a rerun compares."""
     blob = json.dumps({"stage": stage_name, "config": config_to_json(config)}, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()
+
+
+# ---------------------------------------------------------------------------------------------
+# pipelines
 
 
 @dataclass(frozen=True)
