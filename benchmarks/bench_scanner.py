@@ -118,7 +118,7 @@ def render_scene_preview(path: Path, width: int = 1200, height: int = 800, voxel
     n_inst = len(scene.objects) + len(scene.clutter)
     cols = part_colours(max(n_inst, 1))
     style = {-1: ((0.8, 0.8, 0.8), 0.6), -2: ((0.55, 0.55, 0.58), 0.6), -3: ((0.0, 0.0, 0.0), 0.4)}
-    meshes, drawn, kept = [], 0, 0
+    meshes, drawn = [], 0
     for lab in np.unique(label[label != -3]):
         pts = scan.points[label == lab]
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))

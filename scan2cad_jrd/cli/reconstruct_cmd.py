@@ -16,7 +16,7 @@ def _quiet_colmap_unless_verbose() -> None:
         import pycolmap
     except ImportError:
         return  # reconstruct() raises DependencyError with the install hint
-    if logging.getLogger().getEffectiveLevel() > logging.DEBUG and hasattr(pycolmap, "logging"):
+    if logging.getLogger().getEffectiveLevel() > logging.DEBUG:
         pycolmap.logging.minloglevel = 1  # warnings and errors
 
 

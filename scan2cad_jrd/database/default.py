@@ -21,11 +21,11 @@ DEFAULT_CATEGORIES = ("chair", "table", "cabinet")
 
 
 def generator_version() -> str:
-    """The furniture generator's version: its ``GENERATOR_VERSION`` (or ``__version__``) when it
-    has one, plus a hash of its source files, so any change to the generator changes the key."""
+    """The furniture generator's version: its ``GENERATOR_VERSION`` plus a hash of its source files,
+    so any change to the generator changes the key."""
     from scan2cad_jrd.synth import furniture
 
-    declared = getattr(furniture, "GENERATOR_VERSION", getattr(furniture, "__version__", "0"))
+    declared = furniture.GENERATOR_VERSION
     h = hashlib.sha256()
     folder = Path(furniture.__file__).parent
     for f in sorted(folder.rglob("*.py")):

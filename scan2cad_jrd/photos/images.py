@@ -108,7 +108,7 @@ def inspect_photo(path: PathLike) -> PhotoInfo:
             exif = im.getexif()
             orientation = int(exif.get(_EXIF_ORIENTATION_TAG, 1) or 1)
             # 0x8769 is the Exif sub-IFD; 0x920A FocalLength, 0xA405 FocalLengthIn35mmFilm.
-            sub = exif.get_ifd(0x8769) if hasattr(exif, "get_ifd") else {}
+            sub = exif.get_ifd(0x8769)
             has_focal = bool(sub.get(0x920A) or sub.get(0xA405))
             # JPEG draft mode decodes at 1/8 size: a full decode check at a fraction of the cost.
             im.draft("RGB", (max(1, width // 8), max(1, height // 8)))

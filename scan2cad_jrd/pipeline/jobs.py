@@ -145,7 +145,7 @@ def detach_log_file(handler: logging.Handler) -> None:
         if handler._scan2cad_users > 0:  # type: ignore[attr-defined]
             return
         pkg.removeHandler(handler)
-        pkg.setLevel(getattr(handler, "_scan2cad_old_level", logging.NOTSET))
+        pkg.setLevel(handler._scan2cad_old_level)  # type: ignore[attr-defined]
         handler.close()
 
 

@@ -1,9 +1,8 @@
 """The stage registry: stage name → Stage class, passed around explicitly (no global state).
 
-:func:`default_registry` builds one by importing the known stage modules at call time. Each such
-module defines its stages and a ``register_stages(registry)`` function; a module that fails to
-import (because the code it adapts is not in this build) leaves its stages unavailable, and a
-pipeline naming one fails to load with "stage X is not available in this build".
+:func:`default_registry` builds one by importing the stage modules at call time. Each such module
+defines its stages and a ``register_stages(registry)`` function. A pipeline naming a stage the
+registry does not hold fails to load with "unknown stage X (available: ...)".
 
 Adding a stage: write its module with ``register_stages`` and add the module and its stage names to
 :data:`KNOWN_STAGE_MODULES`.
@@ -11,14 +10,11 @@ Adding a stage: write its module with ``register_stages`` and add the module and
 from __future__ import annotations
 
 import importlib
-import logging
 from pathlib import Path
 from typing import Dict, Iterable, List, Mapping, Optional, Tuple
 
 from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.pipeline.stage import Stage
-
-logger = logging.getLogger(__name__)
 
 #: module → the stage names it provides (in pipeline order).
 KNOWN_STAGE_MODULES: Mapping[str, Tuple[str, ...]] = {
@@ -33,14 +29,13 @@ KNOWN_STAGE_MODULES: Mapping[str, Tuple[str, ...]] = {
 
 
 class StageRegistry:
-    """Stage name → Stage subclass, plus why known stages are missing.
+    """Stage name → Stage subclass.
 
     Picklable (classes travel by reference), so executors can hand it to worker processes.
     """
 
     def __init__(self, stages: Iterable[type] = ()) -> None:
         self._stages: Dict[str, type] = {}
-        self._missing: Dict[str, str] = {}
         for s in stages:
             self.register(s)
 
@@ -52,54 +47,30 @@ class StageRegistry:
         if old is not None and old is not stage_cls:
             raise ValueError(f"two stages are called '{stage_cls.name}': {old.__qualname__} and {stage_cls.__qualname__}")
         self._stages[stage_cls.name] = stage_cls
-        self._missing.pop(stage_cls.name, None)
         return stage_cls
-
-    def mark_missing(self, name: str, reason: str) -> None:
-        """Record that the known stage ``name`` is not available, and why."""
-        if name not in self._stages:
-            self._missing[name] = reason
 
     def __contains__(self, name: object) -> bool:
         return name in self._stages
 
     def names(self) -> List[str]:
-        """The available stage names, sorted."""
+        """The registered stage names, sorted."""
         return sorted(self._stages)
 
-    def missing(self) -> Dict[str, str]:
-        """Known stage names that are not available → the reason."""
-        return dict(self._missing)
-
     def get(self, name: str, pipeline_file: Optional[PathLike] = None) -> type:
-        """The class of stage ``name``; InputError ("stage X is not available in this build")."""
+        """The class of stage ``name``; InputError naming ``pipeline_file`` when there is none."""
         try:
             return self._stages[name]
         except KeyError:
-            pass
-        why = self._missing.get(name)
-        detail = f" ({why})" if why else f" (available: {', '.join(self.names()) or 'none'})"
-        raise InputError(f"stage '{name}' is not available in this build{detail}",
-                         None if pipeline_file is None else Path(pipeline_file))
+            raise InputError(f"unknown stage '{name}' (available: {', '.join(self.names()) or 'none'})",
+                             None if pipeline_file is None else Path(pipeline_file)) from None
 
 
-def default_registry(modules: Optional[Mapping[str, Tuple[str, ...]]] = None) -> StageRegistry:
-    """A registry holding every stage this build provides (imports the stage modules now)."""
+def default_registry() -> StageRegistry:
+    """A registry holding every stage of :data:`KNOWN_STAGE_MODULES` (imports the stage modules now)."""
     reg = StageRegistry()
-    for module_name, names in (KNOWN_STAGE_MODULES if modules is None else modules).items():
-        try:
-            module = importlib.import_module(module_name)
-        except ImportError as e:
-            if isinstance(e, ModuleNotFoundError) and e.name == module_name:
-                reason = f"this build has no stage module {module_name}"
-            else:
-                reason = f"{module_name} cannot be imported: {e}"
-            logger.debug("stages %s unavailable: %s", names, reason)
-            for n in names:
-                reg.mark_missing(n, reason)
-            continue
-        module.register_stages(reg)
-        for n in names:
-            if n not in reg:
-                reg.mark_missing(n, f"{module_name} did not register it")
+    for module_name, names in KNOWN_STAGE_MODULES.items():
+        importlib.import_module(module_name).register_stages(reg)
+        missing = [n for n in names if n not in reg]
+        if missing:
+            raise RuntimeError(f"{module_name} did not register the stages {missing}")
     return reg

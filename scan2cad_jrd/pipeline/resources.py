@@ -91,18 +91,8 @@ class ResourceCache:
 
 def open_source_database(path: Optional[Path]):
     """The source database at ``path`` (``SourceDatabase.open``), or the built-in default one."""
-    from scan2cad_jrd.errors import DependencyError
+    from scan2cad_jrd import database
 
-    try:
-        from scan2cad_jrd import database
-    except ImportError as e:  # pragma: no cover - the package always ships database/
-        raise DependencyError("scan2cad_jrd.database", f"the source database module failed to import ({e})") from e
     if path is None:
-        default = getattr(database, "default_database", None)
-        if default is None:
-            raise DependencyError("the default source database", "this build has no database.default_database(); pass --db")
-        return default()
-    opener = getattr(database, "SourceDatabase", None)
-    if opener is None:
-        raise DependencyError("scan2cad_jrd.database.SourceDatabase", "this build cannot open source databases")
-    return opener.open(path)
+        return database.default_database()
+    return database.SourceDatabase.open(path)

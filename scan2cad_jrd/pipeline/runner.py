@@ -121,8 +121,8 @@ PipelineArg = Union[None, PathLike, Pipeline]
 def resolve_pipelines(items: Sequence[Item], pipeline: PipelineArg, registry: StageRegistry) -> Dict[str, Pipeline]:
     """Item name -> the pipeline it runs: the given one, or the built-in default for its kind.
 
-    Loads each pipeline once; InputError (naming the file) when a pipeline cannot be loaded, e.g. a
-    stage that is not available in this build.
+    Loads each pipeline once; InputError (naming the file) when a pipeline cannot be loaded, e.g. an
+    unknown stage.
     """
     if isinstance(pipeline, Pipeline):
         return {i.name: pipeline for i in items}

@@ -101,7 +101,7 @@ def collate_sources(sources: Sequence[SourceGeometry], max_parts: Optional[int] 
     s = {len(g.samples) for g in sources}
     if len(s) != 1:
         raise ValueError(f"all sources must have the same number of samples, got {sorted(s)}")
-    b, n_s = len(sources), s.pop()
+    b = len(sources)
     p = max(g.n_parts for g in sources) if max_parts is None else max_parts
     if any(g.n_parts > p for g in sources):
         raise ValueError(f"a source has more than max_parts={p} parts")

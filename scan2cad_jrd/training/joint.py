@@ -100,7 +100,7 @@ class JointLog:
     best_step: int
 
     def csv(self) -> str:
-        out = ["step,phase,loss,seconds"] + [f"{s},{p},{l:.6g},{t:.3f}" for s, p, l, t in self.rows]
+        out = ["step,phase,loss,seconds"] + [f"{s},{p},{loss:.6g},{t:.3f}" for s, p, loss, t in self.rows]
         return "\n".join(out) + "\n"
 
     def val_csv(self) -> str:

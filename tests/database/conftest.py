@@ -4,9 +4,9 @@ from __future__ import annotations
 from typing import List
 
 import pytest
-from db_shapes import box_chair_parts
 
 from scan2cad_jrd.structures import CADSource, PartMesh
+from scan2cad_jrd.testing.shapes import box_chair_parts
 
 
 @pytest.fixture()

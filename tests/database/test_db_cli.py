@@ -3,12 +3,12 @@ from __future__ import annotations
 
 import json
 
-from db_shapes import box_chair_parts
 from PIL import Image
 
 from scan2cad_jrd.cli.main import main
 from scan2cad_jrd.database.store import SourceDatabase
 from scan2cad_jrd.io.meshes import write_scene_glb
+from scan2cad_jrd.testing.shapes import box_chair_parts
 
 
 def test_build_info_preview_procedural(tmp_path, capsys):

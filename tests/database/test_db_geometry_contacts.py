@@ -4,7 +4,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg
-from db_shapes import box_chair_parts, box_part
 
 from scan2cad_jrd.database.contacts import (
     contact_constraints,
@@ -25,6 +24,7 @@ from scan2cad_jrd.database.prepare import prepare_source
 from scan2cad_jrd.database.proximity import make_probes
 from scan2cad_jrd.database.symmetry import check_x_symmetry
 from scan2cad_jrd.structures import collate_sources
+from scan2cad_jrd.testing.shapes import box_chair_parts, box_part
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,6 @@ import logging
 
 import numpy as np
 import pytest
-from db_shapes import box_chair_parts, box_part
 
 from scan2cad_jrd.database.build import build_database, build_from_sources
 from scan2cad_jrd.database.ingest import IngestConfig, detect_format, infer_category
@@ -16,6 +15,7 @@ from scan2cad_jrd.database.report import report_path
 from scan2cad_jrd.errors import InputError, StageError
 from scan2cad_jrd.io.meshes import write_mesh, write_scene_glb
 from scan2cad_jrd.structures import CADSource, PartMesh
+from scan2cad_jrd.testing.shapes import box_chair_parts, box_part
 
 # Y-up file frame from the project's Z-up frame: (x, y, z) -> (x, z, -y)
 Y_UP_FROM_Z_UP = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])

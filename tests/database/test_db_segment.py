@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 import trimesh
 from scipy.optimize import linear_sum_assignment
-from db_shapes import box_chair_parts, box_part
 
 from scan2cad_jrd.database.proximity import make_probes, part_areas, part_distance_matrix
 from scan2cad_jrd.database.segment import (
@@ -16,6 +15,7 @@ from scan2cad_jrd.database.segment import (
     split_components,
 )
 from scan2cad_jrd.structures import PartMesh
+from scan2cad_jrd.testing.shapes import box_chair_parts, box_part
 
 
 def merged(parts, name="model") -> PartMesh:

@@ -6,12 +6,12 @@ import shutil
 import h5py
 import numpy as np
 import pytest
-from db_shapes import box_chair_parts, box_part
 
 from scan2cad_jrd.database.ingest import IngestConfig
 from scan2cad_jrd.database.prepare import prepare_source
 from scan2cad_jrd.database.store import DatabaseWriter, SourceDatabase, write_database
 from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.testing.shapes import box_chair_parts, box_part
 
 
 def _records(seed=0):

@@ -11,14 +11,15 @@ import pytest
 import trimesh
 from PIL import Image
 
-from pipeline_test_stages import box_source, make_registry, write_pipeline, write_test_database
-
 from scan2cad_jrd.export.meshes import deform_source_parts
 from scan2cad_jrd.export.preview import PreviewConfig, render_preview
 from scan2cad_jrd.export.report import render_index
 from scan2cad_jrd.export.results import compose_similarity, sample_mesh_surface
 from scan2cad_jrd.io.meshes import read_mesh_parts
 from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
+from scan2cad_jrd.testing.json_database import write_test_database
+from scan2cad_jrd.testing.pipeline import make_registry, write_pipeline
+from scan2cad_jrd.testing.shapes import box_source
 
 
 class _Links(HTMLParser):

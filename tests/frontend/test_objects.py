@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from frontend_synth import random_rigid
 from scan2cad_jrd.frontend.objects import canonicalize, recanonicalize, uncanonicalize, yaw_about_center
 from scan2cad_jrd.geometry.canonical import normalize_points
+from scan2cad_jrd.testing.box_rooms import random_rigid
 
 
 def _similarity(seed):

@@ -2,13 +2,13 @@
 import numpy as np
 import pytest
 
-from frontend_synth import chair_boxes, instance_iou, make_room, random_rigid, sample_boxes
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.frontend import FrontendConfig, TemplateChamferScorer, process_scan
 from scan2cad_jrd.frontend.denoise import DenoiseConfig
 from scan2cad_jrd.frontend.support import SupportConfig
 from scan2cad_jrd.geometry.canonical import normalize_points
 from scan2cad_jrd.structures import PointCloud
+from scan2cad_jrd.testing.box_rooms import chair_boxes, instance_iou, make_room, random_rigid, sample_boxes
 
 CFG = FrontendConfig(denoise=DenoiseConfig(voxel_size=0.02), support=SupportConfig(up_hint="+z", max_hint_angle_deg=60))
 

@@ -2,7 +2,6 @@
 import numpy as np
 import pytest
 
-from frontend_synth import chair_boxes, instance_iou, make_room, sample_boxes
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.frontend.denoise import DenoiseConfig, denoise
 from scan2cad_jrd.frontend.segment import (
@@ -16,6 +15,7 @@ from scan2cad_jrd.frontend.segment import (
 )
 from scan2cad_jrd.frontend.support import find_support, remove_support
 from scan2cad_jrd.structures import PointCloud
+from scan2cad_jrd.testing.box_rooms import chair_boxes, instance_iou, make_room, sample_boxes
 
 
 def _objects_only(seed, **kw):

@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from frontend_synth import camera_from_world, make_room, make_tabletop, random_rigid, view_from_camera
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.frontend.denoise import DenoiseConfig, denoise
 from scan2cad_jrd.frontend.support import SupportConfig, find_support, remove_support, rotation_between
 from scan2cad_jrd.structures import PointCloud
+from scan2cad_jrd.testing.box_rooms import camera_from_world, make_room, make_tabletop, random_rigid, view_from_camera
 
 
 def _deg(a, b):
@@ -136,7 +136,7 @@ def test_noise_adaptive_removal_band():
     sigma = 0.002 + 0.005 * xy[:, 0]
     floor = np.c_[xy, rng.normal(0, 1, n) * sigma]
     lo, hi = np.array([2.5, 1.5, 0.0]), np.array([3.3, 2.3, 0.8])
-    from frontend_synth import sample_boxes
+    from scan2cad_jrd.testing.box_rooms import sample_boxes
 
     box = sample_boxes([(lo, hi)], 3000.0, rng)
     cloud = PointCloud(np.concatenate([floor, box]), attributes={"instance": np.r_[np.full(n, -1), np.zeros(len(box))]})

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from frontend_synth import instance_iou
 from scan2cad_jrd.frontend import FrontendConfig, process_scan
 from scan2cad_jrd.frontend.support import SupportConfig
+from scan2cad_jrd.testing.box_rooms import instance_iou
 
 scenes = pytest.importorskip("scan2cad_jrd.synth.scenes")
 scanner = pytest.importorskip("scan2cad_jrd.synth.scanner")

@@ -2,7 +2,6 @@
 import numpy as np
 import pytest
 
-from frontend_synth import chair_boxes, sample_boxes, table_boxes
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.frontend.objects import apply_transform, canonicalize, yaw_about_center
 from scan2cad_jrd.frontend.yaw import (
@@ -14,6 +13,7 @@ from scan2cad_jrd.frontend.yaw import (
     yaw_hypotheses,
 )
 from scan2cad_jrd.geometry.canonical import normalize_points
+from scan2cad_jrd.testing.box_rooms import chair_boxes, sample_boxes, table_boxes
 
 
 def _cylinder(rng, r, z0, z1, n):

@@ -1,7 +1,6 @@
 """Direct optimisation recovers known deformations, per-pair early stopping, partial targets."""
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
 

@@ -6,11 +6,11 @@ import os
 import numpy as np
 import pytest
 
-from io_pcd_helpers import write_pcd
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.io.meshes import read_mesh, read_mesh_parts, write_mesh, write_scene_glb
 from scan2cad_jrd.io.points import read_points, read_scan, write_points
 from scan2cad_jrd.structures import PartMesh, PointCloud
+from scan2cad_jrd.testing.pcd import write_pcd
 
 PNG = b"\x89PNG\r\n\x1a\n" + bytes(64)
 

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from io_pcd_helpers import write_pcd
 from scan2cad_jrd.errors import DependencyError, InputError
 from scan2cad_jrd.io.meshes import write_mesh, write_scene_glb
 from scan2cad_jrd.io.points import read_points, read_scan, write_points
 from scan2cad_jrd.structures import PartMesh, PointCloud
+from scan2cad_jrd.testing.pcd import write_pcd
 
 
 @pytest.fixture()

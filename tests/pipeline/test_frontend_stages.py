@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pipeline_test_stages import write_pipeline
 
 from scan2cad_jrd.demo import synthetic_room_scan
 from scan2cad_jrd.errors import InputError
@@ -18,6 +17,7 @@ from scan2cad_jrd.pipeline.artifacts import read_cloud, read_objects
 from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
 from scan2cad_jrd.pipeline.stages.frontend import read_frame
 from scan2cad_jrd.structures import PointCloud
+from scan2cad_jrd.testing.pipeline import write_pipeline
 
 FRONT = ["read", "denoise", "support", "segment", "canonicalise"]
 QUIET = RunOptions(progress=False)
@@ -194,7 +194,7 @@ def test_segment_can_use_given_labels(tmp_path):
 
 def test_builtin_pipelines_resolve_and_settings_are_strict(tmp_path):
     reg = default_registry()
-    assert not {"denoise", "support", "segment", "canonicalise", "instances"} & set(reg.missing())
+    assert {"denoise", "support", "segment", "canonicalise", "instances"} <= set(reg.names())
     scan = load_pipeline("scan_to_cad", reg)
     assert [s.name for s in scan.stages][:5] == FRONT
     assert load_pipeline("segmented_objects_to_cad", reg).accepts == ("objects", "scan")

@@ -2,30 +2,27 @@
 placed, turned or given a category hint; DO refinement and its switch; the model and database
 loaded once per worker; reruns and a changed model; a database the model was not trained on.
 
-Uses the tiny model of tests/e2e/e2e_helpers.py (built once, kept in pytest's cache folder)."""
+Uses the tiny model of scan2cad_jrd.testing.tiny_model (built once, kept in pytest's cache folder)."""
 from __future__ import annotations
 
 import json
 import shutil
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from pipeline_test_stages import write_pipeline
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "e2e"))
-from e2e_helpers import tiny_model_cached  # noqa: E402
-
-from scan2cad_jrd.database.default import default_database  # noqa: E402
-from scan2cad_jrd.database.store import SourceDatabase  # noqa: E402
-from scan2cad_jrd.geometry.canonical import fit_normalization  # noqa: E402
-from scan2cad_jrd.pipeline.artifacts import read_cloud, read_results  # noqa: E402
-from scan2cad_jrd.pipeline.executors import SerialExecutor  # noqa: E402
-from scan2cad_jrd.pipeline.runner import RunOptions, run_batch  # noqa: E402
-from scan2cad_jrd.pipeline.stages.model_fit import (ModelFitScorer, load_model, object_targets,  # noqa: E402
+from scan2cad_jrd.database.default import default_database
+from scan2cad_jrd.database.store import SourceDatabase
+from scan2cad_jrd.geometry.canonical import fit_normalization
+from scan2cad_jrd.pipeline.artifacts import read_cloud, read_results
+from scan2cad_jrd.pipeline.executors import SerialExecutor
+from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
+from scan2cad_jrd.pipeline.stages.model_fit import (ModelFitScorer, load_model, object_targets,
                                                     resample_points, retrieve_top)
+from scan2cad_jrd.testing.pipeline import write_pipeline
+from scan2cad_jrd.testing.tiny_model import tiny_model_cached
 
 STAGES = ["read", "instances", "canonicalise", "retrieve_deform", "pose", "refine"]
 

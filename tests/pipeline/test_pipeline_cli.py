@@ -4,11 +4,11 @@ from __future__ import annotations
 import json
 
 import pytest
-from pipeline_test_stages import make_registry, make_scans, write_pipeline
 
 from scan2cad_jrd.cli.main import main
 from scan2cad_jrd.pipeline import runner
 from scan2cad_jrd.pipeline.registry import StageRegistry
+from scan2cad_jrd.testing.pipeline import make_registry, make_scans, write_pipeline
 
 
 @pytest.fixture()
@@ -53,13 +53,12 @@ def test_unknown_key_is_exit_2_naming_the_file(tmp_path, capsys, test_stages):
 
 def test_missing_stage_is_reported_not_skipped(tmp_path, capsys, monkeypatch):
     reg = StageRegistry()
-    reg.mark_missing("denoise", "this build has no stage module scan2cad_jrd.pipeline.stages.frontend")
     monkeypatch.setattr(runner, "default_registry", lambda: _with_missing(reg))
     make_scans(tmp_path / "scans", 1)
     rc = main(["run", str(tmp_path / "scans"), "-o", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert rc == 2
-    assert "scan_to_cad.toml" in err and "is not available in this build" in err
+    assert "scan_to_cad.toml" in err and "unknown stage 'denoise'" in err
     assert not (tmp_path / "out" / "scan_00").exists()
 
 

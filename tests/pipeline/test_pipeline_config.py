@@ -7,13 +7,13 @@ from pathlib import Path
 from typing import Literal, Optional, Tuple
 
 import pytest
-from pipeline_test_stages import CopyStage, make_registry, write_pipeline
 
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.pipeline.config import (builtin_pipelines_dir, config_from_mapping, config_hash, config_to_json,
                                           load_pipeline)
 from scan2cad_jrd.pipeline.registry import KNOWN_STAGE_MODULES, StageRegistry, default_registry
 from scan2cad_jrd.pipeline.stage import Stage, StageResult
+from scan2cad_jrd.testing.pipeline import CopyStage, make_registry, write_pipeline
 
 
 @dataclass(frozen=True)
@@ -94,7 +94,7 @@ def test_pipeline_loads_with_defaults(tmp_path):
     ('stages = 3\n', "missing [pipeline] table"),
     ('[pipeline]\nstages = ["copy"]\naccepts = ["video"]\n', "unknown item kind 'video'"),
     ('[pipeline]\nstages = ["copy"]\naccepts = ["photos"]\n', "stage 'copy' does not take items of kind 'photos'"),
-    ('[pipeline]\nstages = ["copy", "teleport"]\n', "stage 'teleport' is not available in this build"),
+    ('[pipeline]\nstages = ["copy", "teleport"]\n', "unknown stage 'teleport' (available: "),
     ('[pipeline\nstages = 1', "not valid TOML"),
     ('[pipeline]\nstages = ["copy"]\n[stages.copy]\nscale = "big"\n', "stages.copy.scale: expected float"),
 ])
@@ -152,21 +152,18 @@ def test_example_pipelines_are_valid():
         load_pipeline(f, _registry_with_every_known_stage())
 
 
-def test_builtin_pipeline_with_missing_stage_says_not_available():
+def test_builtin_pipeline_with_an_unknown_stage_names_the_file():
     reg = _registry_with_every_known_stage()
     reg._stages.pop("denoise")
-    reg.mark_missing("denoise", "this build has no stage module x")
     with pytest.raises(InputError) as e:
         load_pipeline("scan_to_cad", reg)
-    assert "stage 'denoise' is not available in this build" in str(e.value)
+    assert "unknown stage 'denoise'" in str(e.value)
     assert e.value.path.endswith("scan_to_cad.toml")
 
 
-def test_default_registry_knows_why_stages_are_missing():
+def test_default_registry_holds_every_known_stage():
     reg = default_registry()
-    assert {"read", "export", "report"} <= set(reg.names())
-    for name, why in reg.missing().items():
-        assert name not in reg and why
+    assert set(reg.names()) == {n for names in KNOWN_STAGE_MODULES.values() for n in names}
 
 
 def test_registry_rejects_two_classes_with_one_name():

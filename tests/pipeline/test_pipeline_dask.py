@@ -3,23 +3,21 @@ same outputs as the local executor, isolates failures and loads the database onc
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import pytest
-from pipeline_test_stages import box_source, make_registry, make_scans, read_runlog, stage_outputs, write_pipeline
 
 from scan2cad_jrd.pipeline.executors import DaskExecutor, SerialExecutor, threads_per_worker
 from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
+from scan2cad_jrd.testing.pipeline import make_registry, make_scans, stage_outputs, write_pipeline
+from scan2cad_jrd.testing.runlog import read_runlog
+from scan2cad_jrd.testing.shapes import box_source
 
 distributed = pytest.importorskip("distributed", reason="dask[distributed] is an optional dependency")
 
-HERE = Path(__file__).resolve().parent
-
 
 def test_dask_matches_local_and_loads_resources_once_per_worker(tmp_path, monkeypatch):
-    from pipeline_test_stages import write_test_database
+    from scan2cad_jrd.testing.json_database import write_test_database
 
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]))
     monkeypatch.setenv("S2C_TEST_RUNLOG", str(tmp_path / "runlog.txt"))
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     make_scans(tmp_path / "scans", 5, bad=(3,))

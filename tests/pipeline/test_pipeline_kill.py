@@ -5,17 +5,15 @@ import os
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
-
-from pipeline_test_stages import make_scans, read_runlog, stage_outputs, write_pipeline
 
 from scan2cad_jrd.pipeline.runner import LOCK_NAME
+from scan2cad_jrd.testing.pipeline import make_scans, stage_outputs, write_pipeline
+from scan2cad_jrd.testing.runlog import read_runlog
 
-HERE = Path(__file__).resolve().parent
 
 SCRIPT = textwrap.dedent("""
     import sys
-    from pipeline_test_stages import make_registry
+    from scan2cad_jrd.testing.pipeline import make_registry
     from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
     res = run_batch([sys.argv[1]], sys.argv[2], pipeline=sys.argv[3], registry=make_registry(),
                     options=RunOptions(progress=False))
@@ -25,7 +23,6 @@ SCRIPT = textwrap.dedent("""
 
 def _env(tmp_path, **extra):
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(HERE), env.get("PYTHONPATH", "")])
     env["S2C_TEST_RUNLOG"] = str(tmp_path / "runlog.txt")
     env["OMP_NUM_THREADS"] = "1"
     env.update(extra)

@@ -4,22 +4,20 @@ from __future__ import annotations
 
 import json
 import os
-from pathlib import Path
 
 import pytest
-from pipeline_test_stages import (box_source, make_registry, make_scans, read_runlog, stage_outputs,
-                                  write_pipeline, write_test_database)
 
 from scan2cad_jrd.pipeline.executors import LocalExecutor, threads_per_worker
 from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
-
-HERE = Path(__file__).resolve().parent
+from scan2cad_jrd.testing.json_database import write_test_database
+from scan2cad_jrd.testing.pipeline import make_registry, make_scans, stage_outputs, write_pipeline
+from scan2cad_jrd.testing.runlog import read_runlog
+from scan2cad_jrd.testing.shapes import box_source
 
 
 def test_local_pool_matches_serial_and_survives_a_dying_worker(tmp_path, monkeypatch):
     make_scans(tmp_path / "scans", 5)
     pipe = write_pipeline(tmp_path / "p.toml", ["copy", "stats", "fake_retrieve"])
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]))
     monkeypatch.setenv("S2C_TEST_RUNLOG", str(tmp_path / "runlog.txt"))
     db = write_test_database(tmp_path / "db.json", [box_source()])
     opts = RunOptions(progress=False, resources={"database": db}, write_index=False)

@@ -4,17 +4,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from PIL import Image
-from pipeline_test_stages import write_pipeline
 
 from scan2cad_jrd.pipeline.registry import default_registry
 from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
+from scan2cad_jrd.testing.pipeline import write_pipeline
 
 pytest.importorskip("pycolmap", reason="the reconstruct stage needs pycolmap")
 
 
 def test_photo_sets_that_cannot_reconstruct_fail_alone_with_the_report(tmp_path):
     registry = default_registry()
-    assert "reconstruct" in registry, registry.missing().get("reconstruct")
+    assert "reconstruct" in registry
     rng = np.random.default_rng(0)
     for name, n in (("one_photo", 1), ("noise", 2)):
         d = tmp_path / "in" / name

@@ -9,12 +9,13 @@ from collections import Counter
 
 import numpy as np
 import pytest
-from pipeline_test_stages import make_registry, make_scans, read_runlog, stage_outputs, write_pipeline
 
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.pipeline.artifacts import read_cloud
 from scan2cad_jrd.pipeline.jobs import ItemStatus
 from scan2cad_jrd.pipeline.runner import LOCK_NAME, RunOptions, run_batch
+from scan2cad_jrd.testing.pipeline import make_registry, make_scans, stage_outputs, write_pipeline
+from scan2cad_jrd.testing.runlog import read_runlog
 
 QUIET = RunOptions(progress=False)
 

@@ -1,10 +1,10 @@
-"""Helpers of the end-to-end tests (also imported by tests/pipeline/test_model_stages.py).
+"""A small stand-in for the bundled model, for tests (the end-to-end and model-stage tests).
 
 * :func:`tiny_model`: a small JointModel (narrow PointNets) over a 3-per-category default database,
   briefly trained (60 joint steps, seeded) on partial and complete targets of that database, saved
-  as safetensors with the metadata the pipeline needs. It stands in for the bundled model until
-  ``scan2cad_jrd/assets/default_model.safetensors`` exists; :func:`tiny_model_cached` keeps it in
-  pytest's cache folder between runs.
+  as safetensors with the metadata the pipeline needs; quick to build, so tests of the model stages
+  do not depend on the bundled model. :func:`tiny_model_cached` keeps it in a cache folder (pytest's)
+  between runs.
 * :func:`model_under_test`: a candidate model named by ``$SCAN2CAD_E2E_MODEL``, else the bundled
   model + default database when the bundled file exists, else the tiny one (``ModelFiles.bundled``
   says whether the bundled model's bounds apply).
@@ -14,8 +14,21 @@ The synthetic inputs themselves come from :mod:`scan2cad_jrd.demo`.
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import uuid
 from pathlib import Path
 from typing import List, NamedTuple, Optional
+
+import torch
+
+from scan2cad_jrd.database.default import default_database, default_database_path
+from scan2cad_jrd.models.default import DEFAULT_MODEL
+from scan2cad_jrd.models.deformation import DeformationConfig, n_parts_of
+from scan2cad_jrd.models.inference import SourceIndex
+from scan2cad_jrd.models.joint_model import JointModel, RetrievalConfig, save_joint_model
+from scan2cad_jrd.training.joint import JointConfig, train_joint
+from scan2cad_jrd.training.targets import TargetConfig, make_targets
 
 TINY_PER_CATEGORY = 3
 
@@ -41,15 +54,6 @@ class ModelFiles(NamedTuple):
 
 def tiny_model(folder: Path, train_steps: int = 60, seed: int = 0) -> ModelFiles:
     """Write ``folder/tiny_model.safetensors`` and its database (see the module docstring)."""
-    import torch
-
-    from scan2cad_jrd.database.default import default_database
-    from scan2cad_jrd.models.deformation import DeformationConfig, n_parts_of
-    from scan2cad_jrd.models.inference import SourceIndex
-    from scan2cad_jrd.models.joint_model import JointModel, RetrievalConfig, save_joint_model
-    from scan2cad_jrd.training.joint import JointConfig, train_joint
-    from scan2cad_jrd.training.targets import TargetConfig, make_targets
-
     folder = Path(folder)
     db = default_database(folder / "cache", n_per_category=TINY_PER_CATEGORY)
     geoms = db.geometries()
@@ -76,14 +80,9 @@ HELPER_VERSION = 1
 
 
 def tiny_model_cached(cache_root: Path) -> ModelFiles:
-    """:func:`tiny_model`, kept under ``cache_root`` (pytest's cache folder) between test runs and
+    """:func:`tiny_model`, kept under ``cache_root`` (e.g. pytest's cache folder) between test runs and
     test files; the folder name carries the default database's cache key, so a changed furniture
     generator or database format builds a new one."""
-    import shutil
-    import uuid
-
-    from scan2cad_jrd.database.default import default_database_path
-
     key = default_database_path(n_per_category=TINY_PER_CATEGORY).stem
     folder = Path(cache_root) / f"tiny-v{HELPER_VERSION}-{key}"
     model = folder / "tiny_model.safetensors"
@@ -98,8 +97,6 @@ def tiny_model_cached(cache_root: Path) -> ModelFiles:
 
 
 def bundled_model_exists() -> bool:
-    from scan2cad_jrd.models.default import DEFAULT_MODEL
-
     return DEFAULT_MODEL.is_file()
 
 
@@ -111,8 +108,6 @@ def model_under_test(cache_root: Path) -> ModelFiles:
     * else the bundled model with its default database (resources None) when the file exists;
     * else :func:`tiny_model_cached`.
     """
-    import os
-
     env = os.environ.get("SCAN2CAD_E2E_MODEL")
     if env:
         db = os.environ.get("SCAN2CAD_E2E_DB")

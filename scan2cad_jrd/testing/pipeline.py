@@ -1,5 +1,5 @@
-"""Small stages for the pipeline tests (importable by spawned workers: pytest puts this folder on
-sys.path, and spawn/Dask workers inherit it).
+"""Small stages and inputs for the pipeline tests (importable by spawned and Dask workers, since
+they live in the package).
 
 * ``copy``: read the item's ``.npy`` points and write ``scale * points + offset`` (``cloud.npz``);
   fails with InputError on a file it cannot read; for the item named in ``$S2C_TEST_KILL_ITEM``
@@ -9,8 +9,11 @@ sys.path, and spawn/Dask workers inherit it).
 * ``fake_retrieve``: one object per scan, a fixed source from the test database placed on the
   cloud's bounding box (``results.json``), so the real export/report stages can run.
 
-Every actual run of a stage appends ``<stage> <item> <pid> <OMP threads> <torch threads>`` to
-``$S2C_TEST_RUNLOG`` (when set), so tests can tell which stages were redone, where, with how many threads.
+Every actual run of a stage is logged to ``$S2C_TEST_RUNLOG`` (:mod:`scan2cad_jrd.testing.runlog`).
+
+Also: :func:`make_registry` (these stages plus the real read/export/report stages reading the JSON
+test database of :mod:`scan2cad_jrd.testing.json_database`), :func:`write_pipeline`,
+:func:`make_scans` and :func:`stage_outputs`.
 """
 from __future__ import annotations
 
@@ -22,7 +25,6 @@ from pathlib import Path
 from typing import Optional, Tuple
 
 import numpy as np
-import trimesh
 
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.io.atomic import write_json_atomic
@@ -32,23 +34,9 @@ from scan2cad_jrd.pipeline.stage import Stage, StageInputs, StageResult
 from scan2cad_jrd.pipeline.stages.export import ExportStage
 from scan2cad_jrd.pipeline.stages.read import ReadStage
 from scan2cad_jrd.pipeline.stages.report import ReportStage
-from scan2cad_jrd.structures import CADSource, ObjectResult, PartMesh, PointCloud
-
-
-def log_run(stage: str, item: str) -> None:
-    """Append ``<stage> <item> <pid> <OMP_NUM_THREADS> <torch threads>`` to $S2C_TEST_RUNLOG."""
-    path = os.environ.get("S2C_TEST_RUNLOG")
-    if path:
-        import torch
-
-        with open(path, "a", encoding="utf-8") as f:
-            f.write(f"{stage} {item} {os.getpid()} {os.environ.get('OMP_NUM_THREADS')} {torch.get_num_threads()}\n")
-
-
-def read_runlog(path: Path):
-    if not Path(path).exists():
-        return []
-    return [tuple(line.split()[:2]) for line in Path(path).read_text().splitlines() if line.strip()]
+from scan2cad_jrd.structures import ObjectResult, PointCloud
+from scan2cad_jrd.testing.json_database import open_json_database
+from scan2cad_jrd.testing.runlog import log_run
 
 
 @dataclass(frozen=True)
@@ -106,51 +94,6 @@ class StatsStage(Stage):
         return StageResult(outputs={"stats": out, "partial": workspace.dir / "partial.txt"}, summary=stats)
 
 
-# ------------------------------------------------------------------------------- test database
-
-
-def box_source(source_id: str = "table_01") -> CADSource:
-    """A 'table': a top slab and two legs, as trimesh boxes, standing on z = 0."""
-    top = trimesh.creation.box(extents=[0.8, 0.5, 0.05])
-    top.apply_translation([0, 0, 0.425])
-    legs = []
-    for x in (-0.35, 0.35):
-        leg = trimesh.creation.box(extents=[0.05, 0.4, 0.4])
-        leg.apply_translation([x, 0, 0.2])
-        legs.append(leg)
-    parts = [PartMesh(m.vertices, m.faces, name=n, label=lab)
-             for m, n, lab in ((top, "00_top", "top"), (legs[0], "01_leg", "leg"), (legs[1], "02_leg", "leg"))]
-    return CADSource(source_id, parts, category="table")
-
-
-def write_test_database(path: Path, sources) -> Path:
-    data = {"sources": [{"id": s.source_id, "category": s.category,
-                         "parts": [{"name": p.name, "label": p.label, "vertices": p.vertices.tolist(),
-                                    "faces": p.faces.tolist()} for p in s.parts]} for s in sources]}
-    Path(path).write_text(json.dumps(data))
-    return Path(path)
-
-
-class JsonDatabase:
-    """A tiny source database for tests: ``get(id) -> CADSource``."""
-
-    def __init__(self, path: Path) -> None:
-        data = json.loads(Path(path).read_text())
-        self.sources = {s["id"]: CADSource(s["id"], [PartMesh(np.array(p["vertices"]), np.array(p["faces"]),
-                                                              name=p["name"], label=p["label"]) for p in s["parts"]],
-                                           category=s["category"]) for s in data["sources"]}
-        log_run("load_database", Path(path).name)
-
-    def get(self, key: str) -> CADSource:
-        return self.sources[key]
-
-
-def open_json_database(path: Optional[Path]) -> JsonDatabase:
-    if path is None:
-        raise InputError("the tests need an explicit --db")
-    return JsonDatabase(path)
-
-
 @dataclass(frozen=True)
 class FakeRetrieveConfig:
     source_id: str = "table_01"
@@ -195,8 +138,6 @@ class JsonReportStage(ReportStage):
 def make_registry() -> StageRegistry:
     """copy, stats, read, fake_retrieve, export, report (export/report reading the JSON database)."""
     return StageRegistry([CopyStage, StatsStage, ReadStage, FakeRetrieveStage, JsonExportStage, JsonReportStage])
-
-
 
 
 def write_pipeline(path: Path, stages, settings: Optional[dict] = None, accepts=("scan",), name: str = "test") -> Path:

@@ -1,5 +1,5 @@
-"""Small synthetic scenes for the front-end tests: a floor, two walls, box objects, tables and chairs,
-surface-sampled with Gaussian noise and uniform outliers (fixed seeds).
+"""Small synthetic box scenes for the front-end tests: a floor, two walls, box objects, tables and
+chairs, surface-sampled with Gaussian noise and uniform outliers (fixed seeds).
 
 Attributes of the generated clouds: ``instance`` (object id, -1 for floor/walls/outliers) and
 ``outlier`` (1 for the injected outliers).

@@ -1,4 +1,4 @@
-"""Test helper: write organised PCD files by hand, including binary_compressed (LZF literal runs).
+"""Write organised PCD files by hand (for tests of the readers), including binary_compressed (LZF literal runs).
 
 Open3D only writes unorganised PCD, so the organised, NaN-holed files the readers must handle
 are made here. An LZF stream made only of literal runs (control byte ``len - 1`` < 32, then
@@ -23,18 +23,28 @@ def _lzf_literals(data: bytes) -> bytes:
 
 def write_pcd(path: Path, points: np.ndarray, *, width: int, height: int, data: str = "binary_compressed",
               rgb: Optional[np.ndarray] = None, label: Optional[np.ndarray] = None) -> Path:
-    """points (W*H, 3) float32 (NaN allowed); rgb (W*H, 3) uint8; label (W*H,) uint32."""
+    """points (W*H, 3) float32 (NaN allowed); rgb (W*H, 3) uint8; label (W*H,) uint32.
+
+    data : "ascii", "binary" or "binary_compressed". Writes ``path`` directly (test inputs, not atomic).
+    """
     pts = np.asarray(points, np.float32)
     n = width * height
-    assert pts.shape == (n, 3)
+    if pts.shape != (n, 3):
+        raise ValueError(f"points must have shape ({n}, 3) for a {width}x{height} cloud, got {pts.shape}")
     fields, sizes, types = ["x", "y", "z"], [4, 4, 4], ["F", "F", "F"]
     cols = [pts[:, 0], pts[:, 1], pts[:, 2]]
     if rgb is not None:
         c = np.asarray(rgb, np.uint32)
         packed = (c[:, 0] << 16) | (c[:, 1] << 8) | c[:, 2] | np.uint32(0xFF000000)
-        fields.append("rgba"); sizes.append(4); types.append("U"); cols.append(packed.astype(np.uint32))
+        fields.append("rgba")
+        sizes.append(4)
+        types.append("U")
+        cols.append(packed.astype(np.uint32))
     if label is not None:
-        fields.append("label"); sizes.append(4); types.append("U"); cols.append(np.asarray(label, np.uint32))
+        fields.append("label")
+        sizes.append(4)
+        types.append("U")
+        cols.append(np.asarray(label, np.uint32))
     header = (
         "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\n"
         f"FIELDS {' '.join(fields)}\nSIZE {' '.join(map(str, sizes))}\nTYPE {' '.join(types)}\n"
