@@ -9,9 +9,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
-import platform
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,16 +22,9 @@ from scan2cad_jrd.database.store import SourceDatabase
 from scan2cad_jrd.io.atomic import write_text_atomic
 from scan2cad_jrd.paths import shared_root
 
+from provenance import header
+
 RESULTS = Path(__file__).resolve().parent / "results" / "database.md"
-
-
-def _machine() -> str:
-    import torch
-
-    cpu = platform.processor() or platform.machine()
-    return (f"{platform.system()} {platform.release()}, {cpu}, {os.cpu_count()} CPUs visible, "
-            f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, Python {platform.python_version()}, "
-            f"torch {torch.__version__}, load average at the end {os.getloadavg()[0]:.1f} (shared machine)")
 
 
 def _reads(db: SourceDatabase) -> dict:
@@ -85,14 +75,12 @@ def main(argv=None) -> int:
             print(rows[-1])
         else:
             print(f"IKEA set not found at {ikea}; skipped")
-    lines = [
-        "# Source database benchmark",
-        "",
-        f"- machine: {_machine()}",
-        f"- preset: IngestConfig() defaults (2048 samples, max 16 parts, contact tol 0.01 diag), n_per_category={n}",
-        f"- command: `{' '.join([Path(sys.executable).name, 'benchmarks/bench_database.py'] + list(argv if argv is not None else sys.argv[1:]))}`",
-        "- build = discover + generate/read + segment/merge + samples + contacts + projection + symmetry + HDF5 write, one process",
-        "",
+    lines = header(
+        "Source database benchmark", script=__file__, argv=argv, libraries=("torch",),
+        preset=f"IngestConfig() defaults (2048 samples, max 16 parts, contact tol 0.01 diag), n_per_category={n}",
+        notes=["build = discover + generate/read + segment/merge + samples + contacts + projection + symmetry + HDF5 "
+               "write, one process"])
+    lines += [
         "| set | sources | build s | ms/source | mean parts | mean contacts | symmetric | file MB | open ms | all_samples s | batch(64) ms | get ms |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -31,13 +30,9 @@ from scan2cad_jrd.models.deformation import DeformationConfig, DeformationNetwor
 from scan2cad_jrd.structures import collate_sources
 from scan2cad_jrd.training.sampling import box_source_geometry
 
+from provenance import header, machine
+
 RESULTS = Path(__file__).resolve().parent / "results" / "deformation.md"
-
-
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    return (f"{platform.system()} {platform.release()}, {cpu}, {os.cpu_count()} CPUs visible, "
-            f"torch {torch.__version__} with {torch.get_num_threads()} threads, Python {platform.python_version()}")
 
 
 def _best_time(fn, repeats: int) -> float:
@@ -192,7 +187,7 @@ def main(argv=None) -> int:
     note = ("NOTE: 2-core dev machine shared with up to 7 other engineers; absolute numbers move with their "
             "load, ratios are measured side by side in this run.")
     print(note)
-    print(_machine(), f"load average at start {load0:.1f}")
+    print(machine(("torch",)), f"load average at start {load0:.1f}")
 
     # First, while this process is still small: a child's ru_maxrss starts at its parent's size.
     mem_base, mem_peak = chamfer_peak_memory_mib()
@@ -216,14 +211,9 @@ def main(argv=None) -> int:
           f"{net['samples']} source samples); one target x {net['k']} candidates {net['candidates_ms']:.0f} ms")
     load1 = os.getloadavg()[0]
 
-    lines = [
-        "# Deformation benchmarks (chamfer, DO, network)",
-        "",
-        f"- machine: {_machine()}",
-        f"- load average: {load0:.1f} at start, {load1:.1f} at the end. {note}",
-        f"- preset: {preset}",
-        f"- command: `{' '.join([Path(sys.executable).name, *sys.argv])}`",
-        "",
+    lines = header("Deformation benchmarks (chamfer, DO, network)", script=__file__, argv=argv, preset=preset,
+                   libraries=("torch",), notes=[f"load average: {load0:.1f} at start, {load1:.1f} at the end. {note}"])
+    lines += [
         "## Chamfer distance (pairs/s, higher is better; fast = KD-tree indices + matched-pair recompute)",
         "",
         "| points | fast fwd | plain cdist fwd | ratio | fast fwd+bwd | plain cdist fwd+bwd | ratio |",

@@ -17,10 +17,7 @@ from __future__ import annotations
 import argparse
 import colorsys
 import io
-import os
-import platform
 import statistics
-import sys
 import time
 import tracemalloc
 from pathlib import Path
@@ -49,6 +46,8 @@ from scan2cad_jrd.io.atomic import write_bytes_atomic, write_text_atomic
 from scan2cad_jrd.paths import shared_root
 from scan2cad_jrd.structures import PointCloud
 
+from provenance import header
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "frontend.md"
 IMAGES = ROOT / "docs" / "images"
@@ -63,17 +62,6 @@ PCL_SEGMENT = SegmentConfig(eps=0.03)
 
 
 # ------------------------------------------------------------------------------------------- helpers
-
-
-def _machine() -> str:
-    import open3d as o3d
-
-    try:
-        load = ", load average %.1f" % os.getloadavg()[0]
-    except OSError:
-        load = ""
-    return (f"{platform.system()} {platform.release()}, {platform.machine()}, {os.cpu_count()} CPUs visible{load}, "
-            f"Python {platform.python_version()}, open3d {o3d.__version__}, numpy {np.__version__}")
 
 
 def _palette(n: int) -> np.ndarray:
@@ -386,12 +374,11 @@ def _pct(a, b) -> str:
 
 
 def report(args, rooms, stages, big, pcl, wall: float) -> str:
-    L = ["# Scan front-end benchmark", "",
-         f"Machine: {_machine()}", "",
-         f"Command: `{' '.join(['bench_frontend.py'] + sys.argv[1:])}` ({wall:.0f} s in all)", "",
-         "Presets: rooms — `DenoiseConfig(voxel_size=0.01)` (statistical 20 / 2.0), `SupportConfig()` (threshold "
-         "2 cm, up hint \"+z\" for rigid frames, automatic for camera frames), `SegmentConfig()` (eps 5 cm, adaptive); "
-         "PCL scans — voxel 1 cm, threshold 2 cm, eps 3 cm.", ""]
+    L = header("Scan front-end benchmark", script=__file__, libraries=("open3d", "numpy"),
+               preset="rooms — `DenoiseConfig(voxel_size=0.01)` (statistical 20 / 2.0), `SupportConfig()` (threshold "
+               "2 cm, up hint \"+z\" for rigid frames, automatic for camera frames), `SegmentConfig()` (eps 5 cm, "
+               "adaptive); PCL scans — voxel 1 cm, threshold 2 cm, eps 3 cm",
+               notes=[f"wall time: {wall:.0f} s in all"])
     if rooms:
         a, c, y = rooms["acc"], rooms["counts"], rooms["yaw"]
         fw, fc = np.array(a["floor_err_world"]), np.array(a["floor_err_camera"])

@@ -22,10 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
-import platform
-import shlex
-import sys
 import tempfile
 import time
 from dataclasses import asdict, dataclass, replace
@@ -52,6 +48,8 @@ from scan2cad_jrd.training.pretrain import PretrainConfig
 from scan2cad_jrd.training.recipe import (SPLIT_SEEDS, DataConfig, RecipeConfig, load_or_make_targets, open_database,
                                           run_recipe, source_subset)
 from scan2cad_jrd.training.targets import TargetConfig
+
+from provenance import command, machine, today
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS_MD = ROOT / "benchmarks" / "results" / "paper_tables.md"
@@ -104,13 +102,6 @@ PRESETS = {
                     sigmas=(0.5, 2.0), ido_steps=20, db_sizes=(10, 25, 50), do_steps=150, fit_points=512,
                     shortlist=10, aux_steps=500, poisson_quantiles=(0.1, 0.25)),
 }
-
-
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    return (f"{platform.system()} {platform.release()}, {cpu}, {os.cpu_count()} CPUs visible, torch threads "
-            f"{torch.get_num_threads()}, Python {platform.python_version()}, torch {torch.__version__}, "
-            f"load average at the end {os.getloadavg()[0]:.1f} (shared machine)")
 
 
 def base_recipe(p: Preset, threads: int) -> RecipeConfig:
@@ -482,11 +473,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     claims = check_claims(t3, t7, tp, rep, prep)
     diag = diagnostics(rep)
     wall = time.perf_counter() - t_all
-    cmd = "OMP_NUM_THREADS=%s .venv/bin/python benchmarks/bench_paper_tables.py %s" % (
-        os.environ.get("OMP_NUM_THREADS", "unset"), " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])))
     meta = {
-        "command": cmd,
-        "machine": _machine(),
+        "command": command(__file__, argv),
+        "machine": machine(("torch",)),
+        "date": f"{today()} (UTC)",
         "scale": p.name,
         "preset": json_safe(asdict(p)),
         "seeds": f"pre-training 0, joint 0, R/Classif. 0, splits {SPLIT_SEEDS} + database seed {base.data.database_seed}",

@@ -19,10 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
-import platform
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -36,16 +33,9 @@ from scan2cad_jrd.photos import DenseConfig, ReconstructConfig, reconstruct
 from scan2cad_jrd.photos.evaluate import accuracy_completeness, camera_centre_errors
 from scan2cad_jrd.photos.intrinsics import colmap_camera_from_K, find_intrinsics_file, read_intrinsics
 
+from provenance import header
+
 RESULTS = Path(__file__).resolve().parent / "results" / "photos.md"
-
-
-def _machine() -> str:
-    import pycolmap
-
-    cpu = platform.processor() or platform.machine()
-    return (f"{platform.system()} {platform.release()}, {cpu}, {os.cpu_count()} CPUs visible, Python "
-            f"{platform.python_version()}, pycolmap {pycolmap.__version__}, load average at the end "
-            f"{os.getloadavg()[0]:.1f} (shared machine)")
 
 
 # ------------------------------------------------------------------------------------------ synthetic
@@ -218,12 +208,11 @@ def main(argv: Optional[List[str]] = None) -> int:
         shutil.rmtree(work, ignore_errors=True)
     total = time.perf_counter() - t_all
 
-    cmd = "benchmarks/bench_photos.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    lines = [
-        "# Photos -> point clouds (pycolmap SfM on the CPU, CPU densification)", "",
-        f"Machine: {_machine()}.", f"Command: `.venv/bin/python {cmd.strip()}` (total {total:.0f} s).",
-        "Preset: SIFT 4096 features, exhaustive matching, incremental mapping, one shared camera;",
-        f"real sets at max image size {args.max_image_size}, densification at 640 px.", "",
+    lines = header("Photos -> point clouds (pycolmap SfM on the CPU, CPU densification)", script=__file__, argv=argv,
+                   libraries=("pycolmap",), notes=[f"wall time: {total:.0f} s in all"],
+                   preset="SIFT 4096 features, exhaustive matching, incremental mapping, one shared camera; real sets "
+                   f"at max image size {args.max_image_size}, densification at 640 px")
+    lines += [
         "## Synthetic room (rendered, exact cameras)", "",
         "Camera error: centre distance after a similarity alignment to the true cameras, % of the scene",
         "radius (half the room's bounding-box diagonal). Accuracy: distance of the points to the true",

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import resource
 import shutil
 import statistics
@@ -46,15 +45,10 @@ from scan2cad_jrd.io.points import write_points  # noqa: E402
 from scan2cad_jrd.pipeline.executors import DaskExecutor, LocalExecutor, SerialExecutor  # noqa: E402
 from scan2cad_jrd.pipeline.runner import RunOptions, run_batch  # noqa: E402
 
+from provenance import header  # noqa: E402
+
 RESULTS = ROOT / "benchmarks" / "results" / "pipeline.md"
 STAGES = ["read", "denoise", "support", "segment", "canonicalise", "retrieve_deform", "pose", "refine", "export", "report"]
-
-
-def _machine() -> str:
-    import torch
-
-    return (f"{platform.system()} {platform.release()}, {platform.machine()}, {os.cpu_count()} CPUs visible, "
-            f"torch {torch.__version__}, Python {platform.python_version()}")
 
 
 def _load() -> float:
@@ -186,16 +180,16 @@ def _fmt_stats(xs) -> str:
     return f"{np.mean(xs):.3f} (median {np.median(xs):.3f})"
 
 
-def report(args, quality: dict, flat: dict, thr: dict, load0: float, load1: float, command: str) -> str:
+def report(args, quality: dict, flat: dict, thr: dict, load0: float, load1: float, argv=None) -> str:
     q = quality
-    lines = ["# Pipeline benchmark (scan_to_cad end to end)", "",
-             f"- machine: {_machine()}",
-             f"- load average: {load0:.1f} at start, {load1:.1f} at the end. NOTE: 2-core dev machine shared with "
-             "other engineers; absolute times move with their load, ratios are measured side by side in one run.",
-             f"- model: {args.model or 'bundled default'}; database: {args.db or 'built-in default'}",
-             f"- preset: {'quick' if args.quick else 'full'} (scans {args.scans}, flatness items {args.flatness_items}, "
-             f"throughput items {args.throughput_items})",
-             f"- command: `{command}`", "",
+    lines = header("Pipeline benchmark (scan_to_cad end to end)", script=__file__, argv=argv, libraries=("torch",),
+                   preset=f"{'quick' if args.quick else 'full'} (scans {args.scans}, flatness items "
+                   f"{args.flatness_items}, throughput items {args.throughput_items})",
+                   notes=[f"load average: {load0:.1f} at start, {load1:.1f} at the end. NOTE: 2-core dev machine shared "
+                          "with other engineers; absolute times move with their load, ratios are measured side by side "
+                          "in one run.",
+                          f"model: {args.model or 'bundled default'}; database: {args.db or 'built-in default'}"])
+    lines += [
              "## Quality vs ground truth", "",
              f"{q['n_scans']} generated rooms (3 furniture pieces each, 4 views of a 320x240 depth sensor with noise); "
              f"{q['n_ok']}/{q['n_scans']} items ran to the end.", "",
@@ -251,7 +245,6 @@ def main() -> None:
     args = ap.parse_args()
     if args.quick:
         args.scans, args.flatness_items, args.throughput_items = 2, 4, 2
-    command = "python benchmarks/bench_pipeline.py " + " ".join(sys.argv[1:])
     resources = {"model": args.model, "database": args.db}
     work = args.work or Path(tempfile.mkdtemp(prefix="bench_pipeline_"))
     load0 = _load()
@@ -267,7 +260,7 @@ def main() -> None:
     print("3/3 throughput local vs Dask", flush=True)
     thr = bench_throughput(work, args.throughput_items, resources)
     print(f"   local {thr['local']['items_per_min']:.2f}/min, dask {thr['dask']['items_per_min']:.2f}/min", flush=True)
-    text = report(args, quality, flat, thr, load0, _load(), command)
+    text = report(args, quality, flat, thr, load0, _load(), None)
     write_text_atomic(RESULTS, text + "\n")
     print(text)
     print(f"written {RESULTS}")

@@ -11,10 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
-import platform
 import statistics
-import sys
 import time
 from pathlib import Path
 
@@ -28,21 +25,11 @@ from scan2cad_jrd.synth.scenes import SceneConfig, compose_scene, room_cameras, 
 from scan2cad_jrd.synth.textures import encode_image, render_photos
 from scan2cad_jrd.synth.cameras import PinholeIntrinsics
 
+from provenance import header
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "scanner.md"
 IMAGE = ROOT / "docs" / "images" / "scene_scan.png"
-
-
-def _machine() -> str:
-    import open3d as o3d
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        load = ", load average %.1f" % os.getloadavg()[0]
-    except OSError:
-        load = ""
-    return (f"{platform.system()} {platform.release()}, {cpu}, {os.cpu_count()} CPUs visible{load}, "
-            f"Python {platform.python_version()}, open3d {o3d.__version__}, numpy {np.__version__}")
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -164,11 +151,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     repeats = 3 if args.quick else args.repeats
     rows = _bench(repeats)
-    lines = [
-        "# Virtual scanner benchmark", "",
-        f"Machine: {_machine()}", "",
-        f"Command: `{' '.join([Path(sys.argv[0]).name] + (argv if argv is not None else sys.argv[1:]))}` "
-        f"(median of {repeats} runs after a warm-up; rooms and photos {max(3, repeats // 4)} runs)", "",
+    lines = header("Virtual scanner benchmark", script=__file__, argv=argv, libraries=("open3d", "numpy"),
+                   preset=f"median of {repeats} runs after a warm-up; rooms and photos {max(3, repeats // 4)} runs")
+    lines += [
         "Single-object scans use `scan_object` (builds the ray-casting scene each call, floor included); "
         "room scans use `scan_scene` (camera placement + scene build + all views).", "",
         "| what | resolution | model | scans/s | ms/scan | points/scan |",

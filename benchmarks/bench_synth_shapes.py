@@ -11,8 +11,6 @@ from __future__ import annotations
 import argparse
 import collections
 import os
-import platform
-import sys
 import time
 from pathlib import Path
 
@@ -22,6 +20,8 @@ import trimesh
 from scan2cad_jrd.io.atomic import write_text_atomic
 from scan2cad_jrd.synth.furniture import CATEGORIES, FAMILIES, generate, generate_many
 from scan2cad_jrd.synth.furniture import primitives as pr
+
+from provenance import header
 
 RESULTS = Path(__file__).resolve().parent / "results" / "synth_shapes.md"
 
@@ -58,7 +58,7 @@ def main() -> int:
     args = ap.parse_args()
 
     n = args.per_category
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    load = os.getloadavg()[0]
     generate_many(CATEGORIES, 2, 10_000_000)  # warm-up: imports, first calls
 
     cat_rows, all_sources, total_t = [], [], 0.0
@@ -84,16 +84,11 @@ def main() -> int:
     hist = collections.Counter(s.n_parts for s in all_sources)
     prim = _primitive_rows()
 
-    lines = [
-        "# Procedural furniture generator",
-        "",
-        f"- machine: {platform.machine()} {platform.processor() or ''} ({os.cpu_count()} logical CPUs), "
-        f"Python {platform.python_version()}, numpy {np.__version__}, trimesh {trimesh.__version__}",
-        f"- threads: OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')} (the generator is single-threaded numpy); "
-        f"1-minute load average at start {load:.2f} (a shared machine: higher load, slower numbers)",
-        f"- command: `{' '.join([Path(sys.executable).name] + sys.argv)}`",
-        f"- preset: {n} shapes per category via `generate_many(category, {n}, seed=0)`; {args.per_family} seeds per family",
-        "",
+    lines = header("Procedural furniture generator", script=__file__, libraries=("numpy", "trimesh"),
+                   preset=f"{n} shapes per category via `generate_many(category, {n}, seed=0)`; {args.per_family} "
+                   "seeds per family",
+                   notes=[f"threads: the generator is single-threaded numpy; 1-minute load average at start {load:.2f}"])
+    lines += [
         f"**{len(all_sources)} shapes in {total_t:.2f} s = {len(all_sources) / total_t:.0f} shapes/s** (one core)",
         "",
         "| category | shapes | seconds | shapes/s | mean parts | mean vertices |",

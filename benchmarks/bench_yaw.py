@@ -17,8 +17,6 @@ fully symmetric and left out of the error statistics (counted separately) unless
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -26,20 +24,10 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from provenance import header
+
 ROOT = Path(__file__).resolve().parents[1]
 ROUND_FAMILIES = ("pedestal", "tripod")
-
-
-def _machine() -> str:
-    try:
-        load = f", load avg {os.getloadavg()[0]:.1f}"
-    except OSError:
-        load = ""
-    import torch
-
-    return (f"{platform.system()} {platform.release()}, {platform.machine()}, {os.cpu_count()} CPUs visible{load}, "
-            f"Python {platform.python_version()}, torch {torch.__version__} ({torch.get_num_threads()} thread), "
-            f"numpy {np.__version__}")
 
 
 def _rot_z(a: float) -> np.ndarray:
@@ -189,13 +177,10 @@ def main(argv=None) -> int:
         return (f"| {s['n']} | {s['median']:.1f} | {s['mean']:.1f} | {100 * s['within15']:.0f}% | "
                 f"{100 * s['within30']:.0f}% |")
 
-    cmd = "OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_yaw.py " + " ".join(sys.argv[1:] if argv is None else argv)
     orders = {o: sum(1 for r in rows if r["order"] == o and not r["full"]) for o in (1, 2, 4)}
-    lines = [
-        "# Yaw estimation (front-end + bundled model)", "",
-        f"Machine: {_machine()}", "",
-        f"Command: `{cmd.strip()}`", "",
-        f"Preset: {args.per_category} shapes per category (chair, table, cabinet), generator seeds "
+    lines = header(
+        "Yaw estimation (front-end + bundled model)", script=__file__, argv=argv, libraries=("torch", "numpy"),
+        preset=f"{args.per_category} shapes per category (chair, table, cabinet), generator seeds "
         f"{args.seed}..{args.seed + args.per_category - 1}; `scan_object` with {args.views} views at "
         f"{args.width}x{args.height}, default sensor noise, floor on; object points = instance 0 and not outlier, "
         f"turned by a uniform random yaw about +Z through the object's XY centre; `estimate_yaw` with default "
@@ -203,8 +188,8 @@ def main(argv=None) -> int:
         f"and `ModelFitScorer` (bundled `{loaded.path.name}`, {len(prep.source_ids)} sources, category hints "
         f"{'on' if args.category_hints else 'off'}). Symmetry order about Z from complete surface samples "
         f"(4000 pts; 90/180 deg turn accepted when chamfer < {args.sym_tol} x bbox diagonal); round-topped tables "
-        f"(pedestal/tripod) {'treated as fully symmetric and left out of the statistics' if not args.no_round else 'scored normally'}.",
-        "",
+        f"(pedestal/tripod) {'treated as fully symmetric and left out of the statistics' if not args.no_round else 'scored normally'}.")
+    lines += [
         f"Sign convention: {('checked on the first asymmetric case with the reference `TemplateChamferScorer` on the exact complete shape: applied yaw %.1f deg, estimated %.1f deg, so ' % sign_check) if sign_check else 'no asymmetric case; chosen by lower median: '}"
         f"the estimator returns the turn that brings the object back to the canonical frame, i.e. "
         f"error = min_k |wrap({convention} - k*360/order)|. (With the opposite sign the median would be "
