@@ -14,28 +14,12 @@ absorbs numerically dependent rows) is what the deformation network's output is 
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
 import numpy as np
 
 from scan2cad_jrd.database.proximity import Probes, boxes_within, near_pairs
 from scan2cad_jrd.structures.cad_source import PartMesh
-
-
-@dataclass(frozen=True)
-class ContactConfig:
-    """tolerance : surfaces closer than this touch (model units; ingest passes a fraction of the
-    diagonal); rank_rtol : singular values below ``rank_rtol * s_max`` count as zero."""
-
-    tolerance: float = 0.01
-    rank_rtol: float = 1e-7
-
-    def __post_init__(self) -> None:
-        if not self.tolerance > 0:
-            raise ValueError(f"contact tolerance must be > 0, got {self.tolerance}")
-        if not 0 < self.rank_rtol < 1:
-            raise ValueError(f"rank_rtol must be in (0, 1), got {self.rank_rtol}")
 
 
 class Contacts(NamedTuple):

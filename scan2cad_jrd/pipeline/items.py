@@ -20,13 +20,11 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, Iterable, List, Literal, Sequence, Tuple
+from typing import Dict, Iterable, List, Sequence, Tuple
 
 from scan2cad_jrd.errors import InputError, PathLike
 
 logger = logging.getLogger(__name__)
-
-ItemKind = Literal["scan", "photos", "objects"]
 
 POINT_EXTENSIONS = frozenset({".ply", ".pcd", ".xyz", ".pts", ".npy", ".npz", ".las", ".laz"})
 MESH_SCAN_EXTENSIONS = frozenset({".obj", ".stl", ".off"})
