@@ -14,7 +14,9 @@ def build(
     source: str = typer.Argument(..., help="`procedural` for the furniture generator, or a file/folder of CAD models."),
     output: Path = typer.Option(..., "--output", "-o", help="Database file to write (HDF5, e.g. DB.h5)."),
     fmt: str = typer.Option("auto", "--format", help="auto|procedural|scenes|partnet|shapenet|meshes"),
-    up: str = typer.Option("z", "--up", help="The files' up axis: z or y (Y-up is rotated to Z-up)."),
+    up: str = typer.Option("auto", "--up", help="The files' up axis: auto (one axis per folder, voted by the models' "
+                           "geometry; ties: +Y for glTF, PartNet, ShapeNet, else +Z), y (rotated to Z-up) or z. "
+                           "A model that would lie on its side is named in a warning."),
     max_parts: int = typer.Option(16, "--max-parts", help="Merge the smallest parts beyond this count."),
     category: Optional[str] = typer.Option(None, "--category", help="Category of every model (default: from names)."),
     n_per_category: int = typer.Option(100, "--n-per-category", help="Generated models per category (procedural)."),
@@ -23,7 +25,10 @@ def build(
     partnet_depth: Optional[int] = typer.Option(None, "--partnet-depth", help="PartNet hierarchy depth (default: leaves)."),
     seed: int = typer.Option(0, "--seed", help="Sampling (and generator) seed."),
 ) -> None:
-    """Build a source database and its report (DB.report.json beside it)."""
+    """Build a source database and its report (DB.report.json beside it).
+
+    Example: scan2cad db build ../shared/data/cad/polyhaven -o polyhaven.h5
+    """
     from scan2cad_jrd.database.build import build_database
     from scan2cad_jrd.database.ingest import IngestConfig
     from scan2cad_jrd.database.report import report_path

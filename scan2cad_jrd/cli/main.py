@@ -56,6 +56,9 @@ def _register() -> None:
     app.command("reconstruct", help="Photos -> point cloud with COLMAP (pycolmap, CPU) + CPU densification.")(reconstruct_cmd.reconstruct_command)
     from scan2cad_jrd.cli import eval_cmd
     app.command("eval", help="Paper-style evaluation tables (Table 3, 6, partial scans) for a trained model.")(eval_cmd.evaluate)
+    from scan2cad_jrd.cli import eval_alignment_cmd
+    app.command("eval-alignment", help="Scan2CAD alignment accuracy of a result against an annotation (both in Scan2CAD's format).")(
+        eval_alignment_cmd.eval_alignment)
     from scan2cad_jrd.cli import demo_cmd
     app.command("demo", help="A synthetic room scan through the whole pipeline, scored against its truth.")(demo_cmd.demo)
 

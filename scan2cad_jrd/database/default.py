@@ -58,7 +58,7 @@ def default_database_path(
 ) -> Path:
     """The cache file of the default database for these settings."""
     categories = tuple(categories) if categories else DEFAULT_CATEGORIES
-    cfg = config or IngestConfig(seed=seed)
+    cfg = config or IngestConfig(seed=seed, up_axis="z")  # the generator builds Z up
     key = json.dumps(default_build_config(n_per_category, seed, categories, cfg), sort_keys=True)
     digest = hashlib.sha256(key.encode("utf-8")).hexdigest()[:16]
     return cache_root(cache_dir) / "databases" / f"default-{digest}.h5"
@@ -83,7 +83,7 @@ def default_database(
 
     if n_per_category < 1:
         raise ValueError(f"n_per_category must be >= 1, got {n_per_category}")
-    cfg = config or IngestConfig(seed=seed)
+    cfg = config or IngestConfig(seed=seed, up_axis="z")  # the generator builds Z up
     want = default_build_config(n_per_category, seed, categories, cfg)
     path = default_database_path(cache_dir, n_per_category=n_per_category, seed=seed, categories=categories, config=cfg)
     if path.is_file():

@@ -12,6 +12,15 @@ Layouts (``fmt``):
 
 Discovery returns :class:`ModelInput` items whose ``load`` reads the parts only when called, so a
 build can record a model that fails to load and go on.
+
+Up axis (``IngestConfig.up_axis``): "z" or "y" is used as told, and a model whose geometry then
+says it lies on its side gets a warning; "auto" (the default) treats a folder as one collection
+with one authoring convention: every model's geometry votes (:mod:`scan2cad_jrd.io.up_axis`: the
+ground, view and height cues), the majority decides for all (the models' format convention on a
+tie: +Y for glTF files and for the PartNet and ShapeNet layouts, +Z otherwise), and the models
+whose own geometry disagrees are named in a warning. So the shared Poly Haven GLBs (Y up) and the
+shared IKEA GLBs (Z up, though glTF) both come in upright. Each model's ``meta`` records the axis
+used (``up_axis``) and how it was chosen (``up_axis_from``).
 """
 from __future__ import annotations
 
@@ -22,8 +31,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
 
+import numpy as np
+
 from scan2cad_jrd.database.segment import SegmentConfig
 from scan2cad_jrd.errors import InputError, PathLike
+from scan2cad_jrd.io.meshes import merge_parts, read_mesh_parts, up_rotation
+from scan2cad_jrd.io.up_axis import (UP_CHOICES, collection_up_axis, convention_up_axis, decide_up_axis,
+                                     evidence_summary, upright_evidence, warn_if_on_its_side)
 from scan2cad_jrd.structures.cad_source import CADSource, PartMesh
 
 log = logging.getLogger(__name__)
@@ -49,7 +63,8 @@ DEFAULT_CATEGORY_MAP: Tuple[Tuple[str, str], ...] = (
 class IngestConfig:
     """How models become sources.
 
-    up_axis : "z" or "y" (Y-up files are rotated to Z-up, front to -Y).
+    up_axis : "auto" (decided per collection from the geometry, see the module docstring), "z" or
+        "y" (Y-up files are rotated to Z-up, front to -Y).
     units_scale : file units to metres.
     normalization : "unit_diagonal" (the shared ``geometry.canonical`` normalisation of the whole
         model) or "none".
@@ -69,7 +84,7 @@ class IngestConfig:
     seed : base seed of all sampling (each model's seed also depends on its id, not its order).
     """
 
-    up_axis: str = "z"
+    up_axis: str = "auto"
     units_scale: float = 1.0
     normalization: str = "unit_diagonal"
     max_parts: int = 16
@@ -88,8 +103,8 @@ class IngestConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.up_axis not in ("z", "y"):
-            raise ValueError(f"up_axis must be 'z' or 'y', got {self.up_axis!r}")
+        if self.up_axis not in UP_CHOICES:
+            raise ValueError(f"up_axis must be one of {', '.join(UP_CHOICES)}, got {self.up_axis!r}")
         if self.normalization not in ("unit_diagonal", "none"):
             raise ValueError(f"normalization must be 'unit_diagonal' or 'none', got {self.normalization!r}")
         if self.split not in ("auto", "always", "never"):
@@ -122,7 +137,9 @@ class ModelInput(NamedTuple):
     model_id : unique id in the database; category : its category ("unknown" if none found);
     path : the file or folder it comes from (None for generated models); load : reads its parts
     (raises InputError for a bad model); meta : JSON-serialisable facts about its origin;
-    symmetry_plane : (4,) float64 plane the origin states (generated models), else None.
+    symmetry_plane : (4,) float64 plane the origin states (generated models), else None;
+    read : for file models, reads the parts with a given up axis ("z" = the file's own axes), and
+    up_prior : the axis the file's format prescribes (ties of the "auto" rule).
     """
 
     model_id: str
@@ -131,6 +148,8 @@ class ModelInput(NamedTuple):
     load: Callable[[], List[PartMesh]]
     meta: Dict
     symmetry_plane: Optional[object] = None
+    read: Optional[Callable[[str], List[PartMesh]]] = None
+    up_prior: str = "z"
 
 
 def infer_category(path: Path, config: IngestConfig, root: Optional[Path] = None) -> str:
@@ -180,29 +199,94 @@ def _unique_id(wanted: str, used: Dict[str, int]) -> str:
     return f"{wanted}_{used[wanted]}"
 
 
-def _file_loader(path: Path, config: IngestConfig) -> Callable[[], List[PartMesh]]:
-    from scan2cad_jrd.io.meshes import read_mesh_parts
-
-    return lambda: read_mesh_parts(path, up_axis=config.up_axis, units_scale=config.units_scale)
+def _file_reader(path: Path, config: IngestConfig) -> Callable[[str], List[PartMesh]]:
+    return lambda up_axis: read_mesh_parts(path, up_axis=up_axis, units_scale=config.units_scale)
 
 
-def _folder_loader(folder: Path, files: Sequence[Path], config: IngestConfig) -> Callable[[], List[PartMesh]]:
-    from scan2cad_jrd.io.meshes import read_mesh_parts
-
-    def load() -> List[PartMesh]:
+def _folder_reader(files: Sequence[Path], config: IngestConfig) -> Callable[[str], List[PartMesh]]:
+    def read(up_axis: str) -> List[PartMesh]:
         parts: List[PartMesh] = []
         for f in files:
-            sub = read_mesh_parts(f, up_axis=config.up_axis, units_scale=config.units_scale)
+            sub = read_mesh_parts(f, up_axis=up_axis, units_scale=config.units_scale)
             parts.append(_concat(sub, f.stem) if len(sub) > 1 else PartMesh(sub[0].vertices, sub[0].faces, f.stem))
         return parts
+
+    return read
+
+
+def _evidence(parts: Sequence[PartMesh]):
+    """The up-axis evidence of a model's parts (in its file's axes)."""
+    return upright_evidence(*merge_parts(parts))
+
+
+def _turned(parts: Sequence[PartMesh], up_axis: str) -> List[PartMesh]:
+    """Parts read in their file's axes, turned to the project frame for ``up_axis``."""
+    r = up_rotation(up_axis)
+    return [PartMesh(m.vertices @ r.T, m.faces, m.name, m.label) for m in parts]
+
+
+def _upright_loader(model_id: str, read: Callable[[str], List[PartMesh]], up_axis: str, prior: str,
+                    check: bool = True) -> Callable[[], List[PartMesh]]:
+    """``load`` of a file model: read with the given axis (with ``check``, a warning when the
+    geometry says the model then lies on its side), or with "auto" decide from this model alone."""
+
+    def load() -> List[PartMesh]:
+        if up_axis != "auto" and not check:
+            return read(up_axis)
+        parts = read("z")  # the file's own axes
+        try:
+            evidence = _evidence(parts)
+        except ValueError as e:  # degenerate geometry: prepare_source says why
+            log.debug("%s: no up-axis evidence (%s)", model_id, e)
+            return _turned(parts, prior if up_axis == "auto" else up_axis)
+        axis = decide_up_axis(evidence, prior) if up_axis == "auto" else up_axis
+        if up_axis != "auto":
+            warn_if_on_its_side(model_id, evidence, axis)
+        return _turned(parts, axis)
 
     return load
 
 
+def _file_model(model_id: str, category: str, path: Path, read: Callable[[str], List[PartMesh]], meta: Dict,
+                config: IngestConfig, prior: str) -> ModelInput:
+    how = "told" if config.up_axis != "auto" else "the model's own geometry"
+    meta = {**meta, "up_axis": config.up_axis, "up_axis_from": how}
+    return ModelInput(model_id, category, path, _upright_loader(model_id, read, config.up_axis, prior), meta,
+                      read=read, up_prior=prior)
+
+
+def resolve_up_axis(models: Sequence[ModelInput], config: IngestConfig, where: PathLike) -> List[ModelInput]:
+    """With ``config.up_axis == "auto"``: one up axis for the whole collection of file models (the
+    majority of their geometric votes, the majority of their format conventions on a tie), logged
+    with the models whose own geometry disagrees. Returns the models loading with that axis (their
+    ``meta`` says so); anything else is returned unchanged."""
+    if config.up_axis != "auto" or not models or any(m.read is None for m in models):
+        return list(models)
+    evidence = {}
+    for m in models:
+        try:
+            evidence[m.model_id] = _evidence(m.read("z"))
+        except (InputError, ValueError) as e:  # the build reports this model; it just has no vote
+            log.debug("%s: no up-axis vote (%s)", m.model_id, e)
+    priors = [m.up_prior for m in models]
+    prior = "y" if priors.count("y") > len(priors) / 2 else "z"
+    axis, dissenters = collection_up_axis(evidence, prior)
+    counts = evidence_summary(list(evidence.values()))
+    how = (f"collection vote over {len(evidence)} model(s): "
+           + ", ".join(f"{v} {k}" for k, v in sorted(counts.items())) + f"; format convention +{prior.upper()}")
+    log.info("%s: reading all %d model(s) with +%s up (%s)", where, len(models), axis.upper(), how)
+    for name in dissenters:
+        log.warning("%s: its own geometry says %s, but the collection is read with +%s up; build it "
+                    "separately with --up if it really differs", name, evidence[name].describe(), axis.upper())
+    out = []
+    for m in models:
+        meta = {**m.meta, "up_axis": axis, "up_axis_from": how}
+        out.append(m._replace(load=_upright_loader(m.model_id, m.read, axis, m.up_prior, check=False), meta=meta))
+    return out
+
+
 def _concat(parts: Sequence[PartMesh], name: str, label: str = "part") -> PartMesh:
     """One part made of all of ``parts``."""
-    import numpy as np
-
     offs = np.cumsum([0] + [len(m.vertices) for m in parts[:-1]])
     return PartMesh(
         np.concatenate([m.vertices for m in parts]),
@@ -220,8 +304,8 @@ def scene_inputs(root: Path, config: IngestConfig) -> List[ModelInput]:
     out = []
     for f in files:
         rel = f.relative_to(base).with_suffix("").as_posix()
-        out.append(ModelInput(_unique_id(rel, used), infer_category(f, config, base), f, _file_loader(f, config),
-                              {"origin": str(f), "format": "scenes"}))
+        out.append(_file_model(_unique_id(rel, used), infer_category(f, config, base), f, _file_reader(f, config),
+                               {"origin": str(f), "format": "scenes"}, config, convention_up_axis(f)))
     return out
 
 
@@ -234,8 +318,10 @@ def mesh_folder_inputs(root: Path, config: IngestConfig) -> List[ModelInput]:
         if not files:
             log.info("%s: no mesh files, not a model", d)
             continue
-        out.append(ModelInput(_unique_id(d.name, used), infer_category(d, config, root), d,
-                              _folder_loader(d, files, config), {"origin": str(d), "format": "meshes"}))
+        conventions = [convention_up_axis(f) for f in files]
+        prior = "y" if conventions.count("y") > len(conventions) / 2 else "z"
+        out.append(_file_model(_unique_id(d.name, used), infer_category(d, config, root), d,
+                               _folder_reader(files, config), {"origin": str(d), "format": "meshes"}, config, prior))
     return out
 
 
@@ -249,12 +335,11 @@ def partnet_inputs(root: Path, config: IngestConfig) -> List[ModelInput]:
         d = rj.parent
         rel = d.relative_to(root).as_posix() if d != root else d.name
 
-        def load(d=d) -> List[PartMesh]:
-            return read_partnet_model(d, depth=config.partnet_depth, up_axis=config.up_axis,
-                                      units_scale=config.units_scale)
+        def read(up_axis: str, d=d) -> List[PartMesh]:
+            return read_partnet_model(d, depth=config.partnet_depth, up_axis=up_axis, units_scale=config.units_scale)
 
-        out.append(ModelInput(_unique_id(rel, used), _partnet_category(d, config, root), d, load,
-                              {"origin": str(d), "format": "partnet", "depth": config.partnet_depth}))
+        out.append(_file_model(_unique_id(rel, used), _partnet_category(d, config, root), d, read,
+                               {"origin": str(d), "format": "partnet", "depth": config.partnet_depth}, config, "y"))
     return out
 
 
@@ -283,14 +368,12 @@ def shapenet_inputs(root: Path, config: IngestConfig) -> List[ModelInput]:
         d = f.parent.parent
         rel = d.relative_to(root).as_posix() if d != root else d.name
 
-        def load(f=f, name=d.name) -> List[PartMesh]:
-            from scan2cad_jrd.io.meshes import read_mesh_parts
-
-            parts = read_mesh_parts(f, up_axis=config.up_axis, units_scale=config.units_scale)
+        def read(up_axis: str, f=f, name=d.name) -> List[PartMesh]:
+            parts = read_mesh_parts(f, up_axis=up_axis, units_scale=config.units_scale)
             return [_concat(parts, name)] if len(parts) > 1 else parts
 
-        out.append(ModelInput(_unique_id(rel, used), infer_category(d, config, root), f, load,
-                              {"origin": str(f), "format": "shapenet"}))
+        out.append(_file_model(_unique_id(rel, used), infer_category(d, config, root), f, read,
+                               {"origin": str(f), "format": "shapenet"}, config, "y"))
     return out
 
 
@@ -337,4 +420,4 @@ def discover_models(source: PathLike, fmt: str, config: IngestConfig, *,
     models = finder(root, config)
     if not models:
         raise InputError(f"no models found for the {fmt} layout", root)
-    return fmt, models
+    return fmt, resolve_up_axis(models, config, root)

@@ -5,27 +5,31 @@ box parameters (vertex ``v`` of part ``p`` has box-local coordinate ``u = (v - c
 the source's default boxes and moves to ``c'_p + h'_p ⊙ u``), then mapped into the scan frame by
 ``world_from_object``. Written per object:
 
-* ``parts.glb``: one named node per part (``write_scene_glb``);
+* ``parts.glb``: glTF's frame (+Y up), one named node and one label-coloured material per part
+  (:mod:`scan2cad_jrd.export.gltf`);
 * ``mesh.ply`` / ``mesh.obj``: all parts merged into one mesh cleaned with pymeshlab (duplicate and
   unreferenced vertices, duplicate and zero-area faces removed; faces re-oriented coherently and
-  outwards; vertex normals).
+  outwards; vertex normals), in the scan's frame (Z up, like the scan points); the OBJ holds one
+  object and group (``o``/``g``) per part, named after the part.
 
-and per scan one ``scene.glb`` with every object, nodes named ``<instance>_<source>_<part>``.
+and per scan one ``scene.glb`` (glTF frame) with a node per object holding its part nodes
+``<instance>_<source>_<part>``.
 """
 from __future__ import annotations
 
 import logging
-import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
+import trimesh
+
 from scan2cad_jrd.errors import DependencyError
+from scan2cad_jrd.export.gltf import node_name, write_object_glb, write_scene_objects_glb
 from scan2cad_jrd.geometry.deform import deform_points
 from scan2cad_jrd.io.atomic import atomic_path
-from scan2cad_jrd.io.meshes import write_scene_glb
 from scan2cad_jrd.structures import CADSource, PartMesh
 from scan2cad_jrd.structures._checks import as_array
 
@@ -179,10 +183,13 @@ def merge_clean(parts: Sequence[PartMesh]) -> CleanMesh:
                      vertex_part=np.concatenate(vp))
 
 
-def write_clean_mesh(path: Path, mesh: CleanMesh, vertex_colors: Optional[np.ndarray] = None) -> Path:
-    """Write a CleanMesh with its vertex normals as PLY (binary) or OBJ, atomically."""
-    import trimesh
+def write_clean_mesh(path: Path, mesh: CleanMesh, vertex_colors: Optional[np.ndarray] = None,
+                     part_names: Optional[Sequence[str]] = None) -> Path:
+    """Write a CleanMesh with its vertex normals as PLY (binary) or OBJ, atomically.
 
+    part_names : OBJ only: one object and group (``o <name>`` / ``g <name>``) per part (indices of
+    ``mesh.face_part``), in part order; without it the OBJ is one unnamed mesh.
+    """
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".ply", ".obj"):
@@ -193,18 +200,39 @@ def write_clean_mesh(path: Path, mesh: CleanMesh, vertex_colors: Optional[np.nda
     with atomic_path(path) as tmp:
         if suffix == ".ply":
             tmp.write_bytes(tm.export(file_type="ply", encoding="binary", vertex_normal=True))
-        else:
+        elif part_names is None:
             tmp.write_text(tm.export(file_type="obj", include_normals=True, include_texture=False,
                                      include_color=False, digits=9), encoding="utf-8")
+        else:
+            tmp.write_text(_grouped_obj(mesh, part_names), encoding="utf-8")
     return path
 
 
-_NODE_UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
-
-
-def node_name(*pieces: object) -> str:
-    """``<a>_<b>_<c>`` with characters other than ``[A-Za-z0-9._-]`` replaced by ``-``."""
-    return "_".join(_NODE_UNSAFE.sub("-", str(p)) for p in pieces)
+def _grouped_obj(mesh: CleanMesh, part_names: Sequence[str]) -> str:
+    """OBJ text with one ``o``/``g`` pair per part (trimesh writes ``o`` per scene geometry; the
+    matching ``g`` line is added for readers that only know groups)."""
+    n_parts = int(mesh.face_part.max(initial=-1)) + 1
+    if len(part_names) < n_parts:
+        raise ValueError(f"{len(part_names)} part names for a mesh with {n_parts} parts")
+    scene = trimesh.Scene()
+    used = set()
+    for i in range(n_parts):
+        keep_v = np.flatnonzero(mesh.vertex_part == i)
+        faces = mesh.faces[mesh.face_part == i]
+        if len(faces) == 0:
+            continue
+        remap = np.full(len(mesh.vertices), -1, np.int64)
+        remap[keep_v] = np.arange(len(keep_v))
+        part = trimesh.Trimesh(vertices=mesh.vertices[keep_v], faces=remap[faces],
+                               vertex_normals=mesh.vertex_normals[keep_v], process=False)
+        name = node_name(part_names[i] or f"part_{i}")
+        while name in used:
+            name += "_"
+        used.add(name)
+        scene.add_geometry(part, node_name=name, geom_name=name)
+    text = trimesh.exchange.obj.export_obj(scene, include_normals=True, include_texture=False,
+                                           include_color=False, digits=9)
+    return "".join(f"{line}\ng {line[2:]}\n" if line.startswith("o ") else f"{line}\n" for line in text.splitlines())
 
 
 @dataclass(frozen=True)
@@ -228,24 +256,17 @@ def export_object_meshes(folder: Path, source: CADSource, part_parameters: np.nd
     folder.mkdir(parents=True, exist_ok=True)
     parts = deform_source_parts(source, part_parameters, world_from_object)
     colors = part_colors(len(parts))
-    glb = write_scene_glb(folder / "parts.glb", parts, colors=[c for c in colors])
+    glb = write_object_glb(folder / "parts.glb", parts)
     mesh = merge_clean(parts)
     vcol = np.round(colors[mesh.vertex_part] * 255).astype(np.uint8)
     ply = write_clean_mesh(folder / "mesh.ply", mesh, vertex_colors=vcol)
-    obj = write_clean_mesh(folder / "mesh.obj", mesh)
+    obj = write_clean_mesh(folder / "mesh.obj", mesh, part_names=[p.name for p in parts])
     return ObjectMeshes(glb=glb, ply=ply, obj=obj, parts=tuple(parts), mesh=mesh)
 
 
 def write_scene(path: Path, objects: Sequence[Tuple[object, str, Sequence[PartMesh]]]) -> Path:
-    """One GLB with every object of a scan: ``objects`` = ``(instance, source_id, parts)`` in the
-    scan frame; nodes named ``<instance>_<source>_<part>``."""
-    nodes, colors = [], []
-    for instance, source_id, parts in objects:
-        pc = part_colors(len(parts))
-        for i, p in enumerate(parts):
-            nodes.append(PartMesh(vertices=p.vertices, faces=p.faces, label=p.label,
-                                  name=node_name(instance, source_id, p.name or f"part{i}")))
-            colors.append(pc[i])
-    if not nodes:
+    """One glTF-frame GLB with every object of a scan: ``objects`` = ``(instance, source_id, parts)``
+    in the scan frame; see :func:`scan2cad_jrd.export.gltf.write_scene_objects_glb`."""
+    if not objects:
         raise ValueError("write_scene needs at least one object (got 0)")
-    return write_scene_glb(path, nodes, colors=colors)
+    return write_scene_objects_glb(path, objects)

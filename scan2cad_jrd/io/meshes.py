@@ -2,8 +2,12 @@
 
 Readers return the project's Z-up frame: ``up_axis="y"`` rotates a Y-up file (the glTF convention,
 e.g. Poly Haven) by +90 degrees about X, mapping +Y to +Z and +Z (glTF's front) to -Y, which is
-also the project's canonical front. Bad files raise :class:`~scan2cad_jrd.errors.InputError`
-naming the file and the reason; every write is atomic.
+also the project's canonical front. ``up_axis=None`` (the default) follows the file's format
+(+Y for ``.glb``/``.gltf``, +Z otherwise) and ``"auto"`` decides from the geometry
+(:mod:`scan2cad_jrd.io.up_axis`). GLB files are written in glTF's frame (+Y up, metres): the
+project's +Z becomes glTF's +Y and the project's -Y (the canonical front) glTF's +Z.
+Bad files raise :class:`~scan2cad_jrd.errors.InputError` naming the file and the reason; every
+write is atomic.
 """
 from __future__ import annotations
 
@@ -19,6 +23,7 @@ from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.io.atomic import atomic_path
 from scan2cad_jrd.io.checks import check_input_file, read_head, wrong_format
 from scan2cad_jrd.io.headers import parse_ply_header
+from scan2cad_jrd.io.up_axis import check_up_axis, convention_up_axis, decide_up_axis, upright_evidence
 from scan2cad_jrd.structures import PartMesh
 
 log = logging.getLogger(__name__)
@@ -37,6 +42,12 @@ def up_rotation(up_axis: str) -> np.ndarray:
     if up_axis == "y":
         return Z_UP_FROM_Y_UP.copy()
     raise ValueError(f"up_axis must be 'z' or 'y', got {up_axis!r}")
+
+
+def _checked_up_choice(up_axis: Optional[str]) -> Optional[str]:
+    if up_axis is not None:
+        check_up_axis(up_axis)
+    return up_axis
 
 
 def _check_scale(units_scale: float) -> float:
@@ -151,15 +162,36 @@ def _load_scene(path: Path):
     return scene, order
 
 
-def read_trimesh_parts(path: PathLike, *, up_axis: str = "z", units_scale: float = 1.0) -> List[Tuple[str, Any]]:
+def read_trimesh_parts(path: PathLike, *, up_axis: Optional[str] = None,
+                       units_scale: float = 1.0) -> List[Tuple[str, Any]]:
     """Read a mesh file as ``(name, trimesh.Trimesh)`` pairs in the project frame, visuals kept.
 
-    Same parts, order, names and checks as :func:`read_mesh_parts` (which wraps this); the meshes
-    keep their colours/textures so callers that need them (``read_scan``) can use them.
+    Same parts, order, names, up-axis choices and checks as :func:`read_mesh_parts` (which wraps
+    this); the meshes keep their colours/textures so callers that need them (``read_scan``) can.
     """
-    rot = up_rotation(up_axis)
+    choice = _checked_up_choice(up_axis)
     scale = _check_scale(units_scale)
     p = check_input_file(path, MESH_SUFFIXES, "mesh")
+    out = _read_file_frame_parts(p, scale)
+    if choice is None:
+        axis = convention_up_axis(p)
+    elif choice == "auto":
+        v, f = merge_parts([PartMesh(np.asarray(g.vertices), np.asarray(g.faces)) for _, g in out])
+        evidence = upright_evidence(v, f)
+        axis = decide_up_axis(evidence, convention_up_axis(p))
+        log.info("%s: +%s up (%s)", p, axis.upper(), evidence.describe())
+    else:
+        axis = choice
+    if axis != "z":
+        rot = np.eye(4)
+        rot[:3, :3] = up_rotation(axis)
+        for _, geom in out:
+            geom.apply_transform(rot)
+    return out
+
+
+def _read_file_frame_parts(p: Path, scale: float) -> List[Tuple[str, Any]]:
+    """The parts of a checked mesh file in the file's own axes, scaled by ``scale``."""
     _sniff_mesh(p)
     trimesh = _require_trimesh()
     scene, order = _load_scene(p)
@@ -167,8 +199,7 @@ def read_trimesh_parts(path: PathLike, *, up_axis: str = "z", units_scale: float
     nodes = list(scene.graph.nodes_geometry)
     nodes.sort(key=lambda n: rank.get(n, len(rank)))
     suffix = p.suffix.lower()
-    file_from_node_scale = np.eye(4)
-    file_from_node_scale[:3, :3] = rot * scale
+    file_from_node_scale = np.diag([scale, scale, scale, 1.0])
     out: List[Tuple[str, Any]] = []
     skipped: List[str] = []
     for node in nodes:
@@ -200,14 +231,16 @@ def read_trimesh_parts(path: PathLike, *, up_axis: str = "z", units_scale: float
     return out
 
 
-def read_mesh_parts(path: PathLike, *, up_axis: str = "z", units_scale: float = 1.0) -> List[PartMesh]:
+def read_mesh_parts(path: PathLike, *, up_axis: Optional[str] = None, units_scale: float = 1.0) -> List[PartMesh]:
     """Read a mesh file as a list of named parts.
 
     GLB/GLTF: one part per scene node carrying a mesh, named after the node, with the node's world
     transform applied, in the file's node order. OBJ: one part per ``o`` object (or ``g`` group when
     there is at most one object). PLY/STL/OFF: one part named after the file stem.
 
-    up_axis : "z" (the project's frame) or "y" (rotated to Z-up: +Y -> +Z, +Z -> -Y).
+    up_axis : None for the file format's convention (+Y up for GLB/GLTF as glTF prescribes, +Z up
+    otherwise), "z" (the project's frame), "y" (rotated to Z-up: +Y -> +Z, +Z -> -Y) or "auto"
+    (decided from the geometry, see :mod:`scan2cad_jrd.io.up_axis`; the convention breaks ties).
     units_scale : factor taking file units to metres (0.001 for millimetres).
     Returns parts with vertices (V, 3) float64 and faces (F, 3) int64 (polygons triangulated).
     Raises InputError for a missing/unreadable/corrupt file or one without any faces.
@@ -223,7 +256,8 @@ def read_mesh_parts(path: PathLike, *, up_axis: str = "z", units_scale: float = 
     return parts
 
 
-def read_mesh(path: PathLike, *, up_axis: str = "z", units_scale: float = 1.0) -> Tuple[np.ndarray, np.ndarray]:
+def read_mesh(path: PathLike, *, up_axis: Optional[str] = None,
+              units_scale: float = 1.0) -> Tuple[np.ndarray, np.ndarray]:
     """Read a mesh file with all parts merged.
 
     Returns ``(vertices (V, 3) float64, faces (F, 3) int64)``; see :func:`read_mesh_parts`.
@@ -305,27 +339,36 @@ def write_mesh(path: PathLike, vertices: np.ndarray, faces: np.ndarray, vertex_c
 
 
 def write_scene_glb(
-    path: PathLike, parts: Sequence[PartMesh], colors: Optional[Sequence] = None, *, up_axis: str = "z"
+    path: PathLike, parts: Sequence[PartMesh], colors: Optional[Sequence] = None, *, up_axis: str = "y",
+    groups: Optional[Sequence[str]] = None,
 ) -> Path:
     """Write parts as a GLB scene with one named node per part (in order), atomically.
 
     parts : PartMesh list; node names are the part names (empty names become ``part_<i>``, repeated
-    names get a ``_<k>`` suffix so that every node is unique).
+    names get a ``_<k>`` suffix so that every node is unique); each mesh carries
+    ``extras = {"part": name, "label": label}``.
     colors : None, or one colour per part: a (3,)/(4,) RGB(A) float in [0, 1] / uint8 colour for the
-    whole part, or a (V, 3|4) per-vertex array. Written as vertex colours (COLOR_0).
-    up_axis : "z" writes the project's frame unchanged (like the shared IKEA files); "y" rotates to
-    the glTF Y-up convention, which :func:`read_mesh_parts` with ``up_axis="y"`` undoes.
-    Round-trips with :func:`read_mesh_parts` (names, order, float32 coordinates).
+    whole part, written as the part's own PBR material (named after the node, not metallic), or a
+    (V, 3|4) per-vertex array, written as vertex colours (COLOR_0).
+    up_axis : "y" (default) writes glTF's frame, +Y up: the project's +Z becomes +Y and its -Y (the
+    canonical front) +Z; "z" writes the project's frame unchanged (like the shared IKEA files).
+    groups : None, or one group name per part: the part's node becomes a child of an (identity)
+    node of that name, e.g. one node per object in a scene.
+    Round-trips with :func:`read_mesh_parts` with the same ``up_axis`` (names, order, float32
+    coordinates).
     """
     trimesh = _require_trimesh()
     p = _check_write_suffix(path, {".glb"})
-    rot = up_rotation(up_axis).T  # inverse rotation: Z-up -> file frame
+    rot = up_rotation(check_up_axis(up_axis, allow_auto=False)).T  # inverse rotation: Z-up -> file frame
     if not parts:
         raise ValueError("write_scene_glb needs at least one part (got 0)")
     if colors is not None and len(colors) != len(parts):
         raise ValueError(f"colors must have one entry per part: {len(parts)} parts, got {len(colors)}")
+    if groups is not None and len(groups) != len(parts):
+        raise ValueError(f"groups must have one entry per part: {len(parts)} parts, got {len(groups)}")
     scene = trimesh.Scene()
     used: Dict[str, int] = {}
+    group_nodes: Dict[str, str] = {}
     for i, part in enumerate(parts):
         if not isinstance(part, PartMesh):
             raise TypeError(f"parts[{i}] must be a PartMesh, got {type(part).__name__}")
@@ -336,12 +379,22 @@ def write_scene_glb(
             log.warning("%s: repeated part name %r written as %r", p, name, new)
             name = new
         used.setdefault(name, 0)
-        vc = None
-        if colors is not None and colors[i] is not None:
-            c = np.asarray(colors[i])
-            vc = np.broadcast_to(c, (len(part.vertices), c.shape[-1])) if c.ndim == 1 else c
-        mesh = _trimesh_of(part.vertices @ rot.T, part.faces, vc, name=name)
-        scene.add_geometry(mesh, node_name=name, geom_name=name)
+        c = None if colors is None or colors[i] is None else np.asarray(colors[i])
+        mesh = _trimesh_of(part.vertices @ rot.T, part.faces, c if c is not None and c.ndim == 2 else None, name=name)
+        if c is not None and c.ndim == 1:
+            rgba = _rgba8(c[None, :], 1, f"colors[{i}]")[0]
+            mesh.visual = trimesh.visual.TextureVisuals(material=trimesh.visual.material.PBRMaterial(
+                name=name, baseColorFactor=rgba, metallicFactor=0.0, roughnessFactor=0.8))
+        mesh.metadata.update({"part": name, "label": part.label})
+        parent = None
+        if groups is not None:
+            parent = group_nodes.get(groups[i])
+            if parent is None:
+                parent = groups[i] if groups[i] not in used else f"{groups[i]}_group"
+                scene.graph.update(frame_from=scene.graph.base_frame, frame_to=parent, matrix=np.eye(4))
+                group_nodes[groups[i]] = parent
+                used.setdefault(parent, 0)
+        scene.add_geometry(mesh, node_name=name, geom_name=name, parent_node_name=parent)
     with atomic_path(p) as tmp:
         data = scene.export(file_type="glb")
         tmp.write_bytes(data)

@@ -85,7 +85,7 @@ def test_glb_repeated_and_empty_names_made_unique(tmp_path, parts):
 
 def test_glb_y_up_write_and_read_round_trip(tmp_path, parts):
     path = write_scene_glb(tmp_path / "y.glb", parts, up_axis="y")
-    raw = read_mesh_parts(path)  # read without conversion: the file frame is Y-up
+    raw = read_mesh_parts(path, up_axis="z")  # read without conversion: the file frame is Y-up
     np.testing.assert_allclose(raw[0].vertices, parts[0].vertices @ Z_UP_FROM_Y_UP, atol=1e-7)
     back = read_mesh_parts(path, up_axis="y")
     for a, b in zip(parts, back):
@@ -119,7 +119,7 @@ def test_glb_node_transforms_are_applied(tmp_path, parts):
     t[:3, 3] = [1.0, 2.0, 3.0]
     scene.add_geometry(trimesh.Trimesh(box.vertices, box.faces, process=False), node_name="moved", geom_name="g", transform=t)
     scene.export(tmp_path / "t.glb")
-    (back,) = read_mesh_parts(tmp_path / "t.glb")
+    (back,) = read_mesh_parts(tmp_path / "t.glb", up_axis="z")
     assert back.name == "moved"
     np.testing.assert_allclose(back.vertices, box.vertices @ t[:3, :3].T + t[:3, 3], atol=1e-6)
 
@@ -170,14 +170,14 @@ def test_shared_ikea_glbs_keep_part_names(shared_data):
     files = sorted((shared_data / "cad" / "ikea").glob("*.glb"))
     assert len(files) >= 30
     for f in files:
-        parts = read_mesh_parts(f)
+        parts = read_mesh_parts(f, up_axis="z")  # glTF files, but Z up (see scan2cad_jrd/io/up_axis.py)
         names = [p.name for p in parts]
         assert len(parts) >= 2, f
         assert names == sorted(names) and all(n[:2].isdigit() and n[2] == "_" for n in names), (f.name, names)
         assert all(len(p.faces) > 0 for p in parts)
         size = np.ptp(np.concatenate([p.vertices for p in parts]), axis=0)
         assert 0.05 < size.max() < 2.0, (f.name, size)  # metres, small furniture
-    lack = read_mesh_parts(shared_data / "cad" / "ikea" / "table_lack_0825.glb")
+    lack = read_mesh_parts(shared_data / "cad" / "ikea" / "table_lack_0825.glb", up_axis="z")
     assert [p.name for p in lack] == ["00_leg1", "01_leg2", "02_leg3", "03_leg4", "04_table"]
 
 

@@ -1,8 +1,11 @@
 """Stage ``export``: every object's deformed source meshes in the scan frame, and result.json.
 
 Reads the latest upstream ``results`` (refine > pose > retrieve_deform) and the source database;
-writes per object ``objects/<NN>_<source>/parts.glb, mesh.ply, mesh.obj, object.json``, the
-scan's ``scene.glb`` and ``result.json`` (published to ``OUT/<item>/result.json``).
+writes per object ``objects/<NN>_<source>/parts.glb`` (glTF frame), ``mesh.ply``, ``mesh.obj`` (a
+group per part), ``mesh_watertight.ply`` (the union of the parts), ``scan_points.ply`` (the
+object's scan points) and ``object.json``; the scan's ``scene.glb`` (glTF frame); each retrieved
+source's canonical mesh once, ``cad/<id_cad>.obj``; ``result.json`` and Scan2CAD's annotation
+format ``scan2cad.json`` (both published to ``OUT/<item>/``).
 """
 from __future__ import annotations
 
@@ -25,12 +28,15 @@ _SAFE = re.compile(r"[^A-Za-z0-9._-]+")
 @dataclass(frozen=True)
 class ExportConfig:
     """fit_samples : mesh samples for the fit figures; fscore_thresholds : F-score distances in
-    scan units; seed : sampling seed; scene : also write the scan's scene.glb."""
+    scan units; seed : sampling seed; scene : also write the scan's scene.glb; watertight : also
+    write each object's watertight union; scan2cad : also write scan2cad.json and cad/."""
 
     fit_samples: int = 20000
     fscore_thresholds: Tuple[float, ...] = (0.02, 0.05)
     seed: int = 0
     scene: bool = True
+    watertight: bool = True
+    scan2cad: bool = True
 
     def __post_init__(self) -> None:
         if self.fit_samples < 1 or not self.fscore_thresholds or any(t <= 0 for t in self.fscore_thresholds):
@@ -50,16 +56,20 @@ class ExportStage(Stage):
     """
 
     name = "export"
-    version = 1
+    version = 2
     Config = ExportConfig
     resources = ("database",)
-    publishes = {"result": "result.json"}
+    publishes = {"result": "result.json", "scan2cad": "scan2cad.json"}
     database_loader: ClassVar[Callable[[Optional[Path]], object]] = staticmethod(open_source_database)
 
     def run(self, inputs: StageInputs, config: ExportConfig, workspace) -> StageResult:
         # heavy imports (torch, trimesh, pymeshlab) at run time keep default_registry() light
         from scan2cad_jrd.export.meshes import export_object_meshes, write_scene
         from scan2cad_jrd.export.results import FitConfig, fit_figures, item_result, object_record
+        from scan2cad_jrd.export.scan2cad_format import (cad_file_name, object_aligned_model, rotational_symmetry,
+                                                         scan_annotation, write_cad_models, write_scan2cad)
+        from scan2cad_jrd.export.watertight import write_watertight_mesh
+        from scan2cad_jrd.io.points import write_points
 
         fit_config = FitConfig(n_samples=config.fit_samples, thresholds=config.fscore_thresholds, seed=config.seed)
         from_stage, results_path = inputs.latest("results")
@@ -67,7 +77,7 @@ class ExportStage(Stage):
         if not entries:
             raise StageError(self.name, f"stage '{from_stage}' found no objects", item=inputs.item.name)
         db = inputs.resources.load("database", type(self).database_loader)
-        records, scene_objects = [], []
+        records, scene_objects, aligned, sources, syms = [], [], [], {}, {}
         outputs = {}
         for e in entries:
             res = e.result
@@ -79,8 +89,21 @@ class ExportStage(Stage):
             units = cloud.units
             fit = fit_figures(cloud.points, meshes.mesh.vertices, meshes.mesh.faces, fit_config)
             files = {"glb": workspace.final_relpath(meshes.glb), "ply": workspace.final_relpath(meshes.ply),
-                     "obj": workspace.final_relpath(meshes.obj), "points": e.points}
-            rec = object_record(res, part_names=source.part_names, files=files, fit=fit)
+                     "obj": workspace.final_relpath(meshes.obj), "points": e.points,
+                     "scan_points": workspace.final_relpath(write_points(folder / "scan_points.ply", cloud))}
+            extra = {}
+            if config.watertight:
+                path, solid = write_watertight_mesh(folder / "mesh_watertight.ply", meshes.parts)
+                files["watertight"] = workspace.final_relpath(path)
+                extra["watertight_hull_parts"] = list(solid.hull_parts)
+            if config.scan2cad:
+                sources[res.source_id] = source
+                if res.source_id not in syms:
+                    syms[res.source_id] = rotational_symmetry(source)
+                aligned.append(object_aligned_model(source, res.world_from_object, res.part_parameters,
+                                                    sym=syms[res.source_id]))
+                files["cad"] = workspace.final_relpath(workspace.dir / "cad" / cad_file_name(res.source_id))
+            rec = object_record(res, part_names=source.part_names, files=files, fit=fit, extra=extra)
             write_json_atomic(folder / "object.json", rec)
             records.append(rec)
             scene_objects.append((e.instance, res.source_id, meshes.parts))
@@ -90,9 +113,15 @@ class ExportStage(Stage):
             scene = write_scene(workspace.dir / "scene.glb", scene_objects)
             outputs["scene"] = scene
             scene_rel = workspace.final_relpath(scene)
+        item_extra = {"results_from": from_stage}
+        if config.scan2cad:
+            write_cad_models(workspace.dir / "cad", list(sources.values()))
+            outputs["scan2cad"] = write_scan2cad(workspace.dir / "scan2cad.json",
+                                                 [scan_annotation(inputs.item.name, aligned)])
+            item_extra["scan2cad"] = "scan2cad.json"
         result = write_json_atomic(workspace.dir / "result.json",
                                    item_result(inputs.item.name, records, scene=scene_rel, units=units,
-                                               extra={"results_from": from_stage}))
+                                               extra=item_extra))
         outputs["result"] = result
         chamfers = [r["fit"]["chamfer_scan_to_mesh"] for r in records]
         summary = {"n_objects": len(records), "results_from": from_stage,
