@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import logging
 import struct
+import warnings
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
@@ -156,7 +157,12 @@ def _load_scene(path: Path):
     elif suffix in (".glb", ".gltf"):
         order = _gltf_node_order(path)
     try:
-        scene = trimesh.load(str(path), file_type=suffix[1:], force="scene", **kwargs)
+        with warnings.catch_warnings():
+            # trimesh's OBJ reader takes a NaN median over the vertices a split object does not use
+            # (one group per part with normals): harmless, the part's own vertices are right
+            warnings.filterwarnings("ignore", "All-NaN slice encountered", RuntimeWarning)
+            warnings.filterwarnings("ignore", "invalid value encountered in cast", RuntimeWarning)
+            scene = trimesh.load(str(path), file_type=suffix[1:], force="scene", **kwargs)
     except Exception as e:  # trimesh raises many exception types for bad files
         raise InputError(f"could not be read as {suffix[1:].upper()} ({type(e).__name__}: {e})", path) from e
     return scene, order

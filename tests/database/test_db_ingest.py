@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from scan2cad_jrd.database.build import build_database, build_from_sources
-from scan2cad_jrd.database.ingest import IngestConfig, detect_format, infer_category
+from scan2cad_jrd.database.ingest import IngestConfig, detect_format, discover_models, infer_category
 from scan2cad_jrd.database.partnet import partnet_parts
 from scan2cad_jrd.database.prepare import prepare_source
 from scan2cad_jrd.database.report import report_path
 from scan2cad_jrd.errors import InputError, StageError
-from scan2cad_jrd.io.meshes import write_mesh, write_scene_glb
+from scan2cad_jrd.io.meshes import read_mesh_parts, write_mesh, write_scene_glb
 from scan2cad_jrd.structures import CADSource, PartMesh
 from scan2cad_jrd.testing.shapes import box_chair_parts, box_part
 
@@ -175,3 +175,70 @@ def test_unreferenced_vertices_do_not_widen_boxes(tmp_path):
     res = build_from_sources([CADSource("stray", parts, "chair")], tmp_path / "u.h5")
     want = prepare_source(box_chair_parts(), source_id="stray", category="chair")
     np.testing.assert_allclose(res.database.get(0).box_centers, want.source.box_centers, atol=1e-12)
+
+
+def _chair_glbs(root, n_y_up, n_z_up):
+    """Box chairs as GLB files: ``n_y_up`` written the glTF way, ``n_z_up`` written Z up (like the
+    shared IKEA files). All centred, so only the view and height cues can decide."""
+    root.mkdir(parents=True, exist_ok=True)
+    parts = box_chair_parts()
+    v = np.concatenate([p.vertices for p in parts])
+    centre = (v.min(0) + v.max(0)) / 2
+    centred = [PartMesh(p.vertices - centre, p.faces, p.name, p.label) for p in parts]
+    for k in range(n_y_up):
+        write_scene_glb(root / f"chair_y{k}.glb", centred)
+    for k in range(n_z_up):
+        write_scene_glb(root / f"chair_z{k}.glb", centred, up_axis="z")
+    return centred
+
+
+def test_auto_up_axis_is_one_vote_per_collection_and_names_dissenters(tmp_path, caplog):
+    upright = _chair_glbs(tmp_path / "glb", 2, 1)
+    with caplog.at_level(logging.INFO):
+        fmt, models = discover_models(tmp_path / "glb", "auto", IngestConfig())
+    assert fmt == "scenes" and [m.model_id for m in models] == ["chair_y0", "chair_y1", "chair_z0"]
+    assert {m.meta["up_axis"] for m in models} == {"y"}
+    assert "collection vote over 3 model(s)" in models[0].meta["up_axis_from"]
+    warned = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warned) == 1 and warned[0].startswith("chair_z0:")
+    for m in models[:2]:
+        for got, want in zip(m.load(), upright):
+            np.testing.assert_allclose(got.vertices, want.vertices, atol=1e-6)
+    # the same file alone is its own collection: its geometry reads it upright despite the .glb
+    _, (alone,) = discover_models(tmp_path / "glb" / "chair_z0.glb", "auto", IngestConfig())
+    assert alone.meta["up_axis"] == "z"
+    np.testing.assert_allclose(alone.load()[0].vertices, upright[0].vertices, atol=1e-6)
+
+
+def test_told_up_axis_warns_when_a_model_would_lie_on_its_side(tmp_path, caplog):
+    _chair_glbs(tmp_path / "glb", 1, 0)
+    with caplog.at_level(logging.WARNING):
+        res = build_database(tmp_path / "glb", tmp_path / "db.h5", config=IngestConfig(up_axis="z"))
+    assert res.report.n_ok == 1
+    assert "chair_y0" in caplog.text and "lie on its side" in caplog.text and "--up y" in caplog.text
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        build_database(tmp_path / "glb", tmp_path / "db2.h5", config=IngestConfig(up_axis="y"))
+    assert "lie on its side" not in caplog.text
+    assert res.database.get("chair_y0").meta["up_axis"] == "z"
+
+
+@pytest.mark.shared
+def test_shared_sets_ingest_upright_with_the_default_up_axis(shared_data, tmp_path):
+    ikea, ph = shared_data / "cad" / "ikea", shared_data / "cad" / "polyhaven"
+    if not ikea.is_dir() or not ph.is_dir():
+        pytest.skip("shared IKEA or Poly Haven models not found")
+    _, models = discover_models(ikea, "auto", IngestConfig())
+    assert {m.meta["up_axis"] for m in models} == {"z"}  # glTF files, but the data says Z up
+    lack = next(m for m in models if m.model_id == "table_lack_0825")
+    for got, want in zip(lack.load(), read_mesh_parts(ikea / "table_lack_0825.glb", up_axis="z")):
+        np.testing.assert_allclose(got.vertices, want.vertices, atol=1e-9)
+    _, models = discover_models(ph, "auto", IngestConfig())
+    assert {m.meta["up_axis"] for m in models} == {"y"}
+    stool = next(m for m in models if m.model_id == "painted_wooden_stool")
+    v = np.concatenate([p.vertices for p in stool.load()])
+    assert abs(v[:, 2].min()) < 0.01 and np.argmax(np.ptp(v, axis=0)) == 2  # on the floor, tallest along z
+    res = build_database(ph / "painted_wooden_stool.glb", tmp_path / "stool.h5")  # the CLI default: auto
+    src = res.database.get("painted_wooden_stool")
+    verts = np.concatenate([p.vertices for p in src.parts])
+    assert np.argmax(np.ptp(verts, axis=0)) == 2 and src.meta["up_axis"] == "y"

@@ -15,7 +15,9 @@ from scan2cad_jrd.export.meshes import deform_source_parts
 from scan2cad_jrd.export.preview import PreviewConfig, render_preview
 from scan2cad_jrd.export.report import render_index
 from scan2cad_jrd.export.results import compose_similarity, sample_mesh_surface
+from scan2cad_jrd.export.scan2cad_format import read_scan2cad
 from scan2cad_jrd.io.meshes import read_mesh_parts
+from scan2cad_jrd.io.points import read_points
 from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
 from scan2cad_jrd.testing.json_database import write_test_database
 from scan2cad_jrd.testing.pipeline import make_registry, write_pipeline
@@ -88,6 +90,37 @@ def test_batch_results_and_pose(batch):
     np.testing.assert_allclose(mesh.vertices.min(0), np.concatenate([w.vertices for w in want]).min(0), atol=1e-6)
     names = [p.name for p in read_mesh_parts(out / "room_a" / doc["scene"])]
     assert names == ["0_table_01_00_top", "0_table_01_01_leg", "0_table_01_02_leg"]
+
+
+def test_deliverables_scan_points_groups_watertight_gltf_and_scan2cad(batch):
+    out, res, pts = batch
+    item = out / "room_a"
+    doc = json.loads((item / "result.json").read_text())
+    (obj,) = doc["objects"]
+    files = obj["files"]
+    # the object's scan points as PLY (MeshLab / CloudCompare open it), the same points as the scan
+    cloud = read_points(item / files["scan_points"])
+    assert (item / files["scan_points"]).read_bytes()[:4] == b"ply\n"
+    np.testing.assert_allclose(np.sort(cloud.points, axis=0), np.sort(pts["room_a"], axis=0), atol=1e-9)
+    # OBJ: one group per part, named after the part
+    assert [p.name for p in read_mesh_parts(item / files["obj"])] == ["00_top", "01_leg", "02_leg"]
+    assert "g 00_top" in (item / files["obj"]).read_text()
+    # the watertight union
+    solid = trimesh.load(item / files["watertight"], process=False, force="mesh")
+    assert solid.is_watertight and solid.is_winding_consistent and obj["watertight_hull_parts"] == []
+    # the scene in glTF's frame: +Y up, so the scan's z range is the file's y range
+    raw = trimesh.load(item / doc["scene"], force="scene").bounds
+    mesh = trimesh.load(item / files["ply"], process=False)
+    np.testing.assert_allclose(raw[:, 1], mesh.bounds[:, 2], atol=1e-5)
+    # Scan2CAD's format beside result.json; its trs places the exported CAD file on the result's box
+    assert doc["scan2cad"] == "scan2cad.json"
+    (scan,) = read_scan2cad(item / "scan2cad.json")
+    (model,) = scan.models
+    assert scan.id_scan == "room_a" and model.id_cad == "table_01" and model.catid_cad == "04379243"
+    cad = np.concatenate([p.vertices for p in read_mesh_parts(item / files["cad"])])
+    placed = trimesh.transform_points(cad, np.linalg.inv(scan.trs.matrix) @ model.trs.matrix)
+    np.testing.assert_allclose(placed.min(0), mesh.bounds[0], atol=1e-6)
+    np.testing.assert_allclose(placed.max(0), mesh.bounds[1], atol=1e-6)
 
 
 def test_previews_and_index_links_resolve(batch):
