@@ -26,6 +26,7 @@ import tracemalloc
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from scan2cad_jrd.frontend import (
     DenoiseConfig,
@@ -42,9 +43,9 @@ from scan2cad_jrd.frontend import (
     to_metres,
     voxel_representatives,
 )
-from scan2cad_jrd.frontend.objects import apply_transform
 from scan2cad_jrd.frontend.yaw import YawConfig, wrap_angle
 from scan2cad_jrd.geometry.canonical import normalize_points
+from scan2cad_jrd.geometry.transforms import apply_transform, rotation_z
 from scan2cad_jrd.io.atomic import write_bytes_atomic, write_text_atomic
 from scan2cad_jrd.paths import shared_root
 from scan2cad_jrd.structures import PointCloud
@@ -158,12 +159,9 @@ def _random_rigid(rng: np.random.Generator, max_tilt_deg: float = 30.0) -> np.nd
     yaw = rng.uniform(-np.pi, np.pi)
     tilt = np.radians(rng.uniform(0, max_tilt_deg))
     phi = rng.uniform(0, 2 * np.pi)
-    axis = np.array([np.cos(phi), np.sin(phi), 0.0])
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    r_tilt = np.eye(3) + np.sin(tilt) * k + (1 - np.cos(tilt)) * k @ k
-    c, s = np.cos(yaw), np.sin(yaw)
+    r_tilt = Rotation.from_rotvec(tilt * np.array([np.cos(phi), np.sin(phi), 0.0])).as_matrix()  # about a horizontal axis
     m = np.eye(4)
-    m[:3, :3] = r_tilt @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    m[:3, :3] = r_tilt @ rotation_z(yaw)
     m[:3, 3] = rng.uniform(-3, 3, 3)
     return m
 

@@ -27,6 +27,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from scan2cad_jrd.geometry.surface import sample_surface
+from scan2cad_jrd.geometry.transforms import rotation_z
+
 ROOT = Path(__file__).resolve().parents[1]
 ROUND_FAMILIES = ("pedestal", "tripod")
 
@@ -43,22 +46,6 @@ def _machine() -> str:
             f"numpy {np.__version__}")
 
 
-def _rot_z(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _surface(source, n: int, seed: int) -> np.ndarray:
-    """(n, 3) float64 area-uniform samples of the whole source (trimesh sampling)."""
-    import trimesh
-
-    offs = np.cumsum([0] + [len(p.vertices) for p in source.parts])[:-1]
-    v = np.concatenate([p.vertices for p in source.parts])
-    f = np.concatenate([p.faces + o for p, o in zip(source.parts, offs)])
-    pts, _ = trimesh.sample.sample_surface(trimesh.Trimesh(v, f, process=False), n, seed=seed)
-    return np.asarray(pts, np.float64)
-
-
 def _chamfer(a: np.ndarray, b: np.ndarray) -> float:
     """Symmetric mean nearest-neighbour distance between (N, 3) and (M, 3)."""
     return 0.5 * (cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
@@ -73,7 +60,7 @@ def symmetry_order(samples: np.ndarray, rel_tol: float) -> int:
     tol = rel_tol * float(np.linalg.norm(hi - lo))
     centred = samples - c
     for order, ang in ((4, np.pi / 2), (2, np.pi)):
-        if _chamfer(centred @ _rot_z(ang).T, centred) < tol:
+        if _chamfer(centred @ rotation_z(ang).T, centred) < tol:
             return order
     return 1
 
@@ -139,7 +126,8 @@ def main(argv=None) -> int:
             gseed = args.seed + i
             src = generated_source(cat, gseed)
             family = src.meta.get("family", "?")
-            samples = _surface(src, 4000, gseed)
+            v, f, _ = src.merged_mesh()
+            samples = sample_surface(v, f, 4000, gseed).points
             order = symmetry_order(samples, args.sym_tol)
             full = (cat == "table" and family in ROUND_FAMILIES and not args.no_round)
             scan = scan_object(src, args.views, scan_cfg, seed=np.random.default_rng([gseed, ci, 1]), floor=True)
@@ -148,7 +136,7 @@ def main(argv=None) -> int:
             true = float(rng.uniform(-np.pi, np.pi))
             lo, hi = samples.min(0), samples.max(0)
             c = np.r_[(lo[:2] + hi[:2]) / 2, 0.0]
-            turned = (pts - c) @ _rot_z(true).T + c
+            turned = (pts - c) @ rotation_z(true).T + c
             if sign_check is None and order == 1:
                 # known-answer sign check: the reference scorer with the exact complete shape
                 ref = estimate_yaw(turned, TemplateChamferScorer(normalize_points(samples)[0]),

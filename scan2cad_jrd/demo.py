@@ -25,6 +25,9 @@ from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 import numpy as np
 
 from scan2cad_jrd.errors import InputError, PathLike
+from scan2cad_jrd.geometry.resample import resample
+from scan2cad_jrd.geometry.surface import sample_surface
+from scan2cad_jrd.geometry.transforms import apply_transform, yaw_transform
 from scan2cad_jrd.io.atomic import atomic_path, write_json_atomic
 from scan2cad_jrd.structures import PointCloud
 
@@ -88,21 +91,17 @@ def synthetic_object_scan(seed: int, category: str, n_views: int = 2, width: int
                           n_truth: int = 10000) -> SyntheticScan:
     """One generated ``category`` object on a floor, scanned from ``n_views`` views along an arc
     (partial: the far side is unseen), then turned by a random yaw and moved on the floor."""
-    from scan2cad_jrd.export.results import sample_mesh_surface
     from scan2cad_jrd.synth import scenes as scn
 
     rng = np.random.default_rng([int(seed), 2])
     source = scn.generated_source(category, int(rng.integers(2**31)))
     scan = scn.scan_object(source, n_views, _scanner(width, height), rng, floor=True)
     yaw = float(rng.uniform(-math.pi, math.pi))
-    m = np.eye(4)
-    m[:3, :3] = [[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0.0, 0.0, 1.0]]
-    m[:2, 3] = rng.uniform(-2.0, 2.0, 2)
+    m = yaw_transform(yaw, np.r_[rng.uniform(-2.0, 2.0, 2), 0.0])
     v, f, _ = source.merged_mesh()
-    gt = sample_mesh_surface(v, f, n_truth, int(rng.integers(2**31)))
-    cloud = PointCloud(scan.points @ m[:3, :3].T + m[:3, 3], source_file=f"synthetic {category} seed {seed}")
-    truth = TruthObject(0, source.category, source.source_id, gt @ m[:3, :3].T + m[:3, 3],
-                        int(np.sum(scan.instance == 0)))
+    gt = sample_surface(v, f, n_truth, int(rng.integers(2**31))).points
+    cloud = PointCloud(apply_transform(m, scan.points), source_file=f"synthetic {category} seed {seed}")
+    truth = TruthObject(0, source.category, source.source_id, apply_transform(m, gt), int(np.sum(scan.instance == 0)))
     return SyntheticScan(cloud, [truth])
 
 
@@ -227,12 +226,6 @@ def _chamfer_e2(a: np.ndarray, b: np.ndarray) -> float:
     return float(chamfer_distance(ta, tb)) * 100.0
 
 
-def _subsample(points: np.ndarray, n: int, seed: int) -> np.ndarray:
-    if len(points) <= n:
-        return points
-    return points[np.sort(np.random.default_rng(seed).choice(len(points), n, replace=False))]
-
-
 def _poisson_e2(scan_n: np.ndarray, truth_n: np.ndarray, config: EvaluationConfig) -> float:
     from scan2cad_jrd.training.poisson import PoissonConfig, poisson_samples
 
@@ -252,7 +245,6 @@ def evaluate_item(item_dir: PathLike, truth: Sequence[TruthObject],
     """
     from scipy.spatial import cKDTree
 
-    from scan2cad_jrd.export.results import sample_mesh_surface
     from scan2cad_jrd.geometry.canonical import fit_normalization
     from scan2cad_jrd.io.meshes import read_mesh
     from scan2cad_jrd.pipeline.artifacts import read_cloud
@@ -279,15 +271,15 @@ def evaluate_item(item_dir: PathLike, truth: Sequence[TruthObject],
         if ev.found:
             spurious += 1  # the weaker of two matches counts as spurious
         norm = fit_normalization(truth[k].points)
-        truth_n = _subsample(norm.apply(truth[k].points), config.n_samples, config.seed)
+        truth_n = resample(norm.apply(truth[k].points), config.n_samples, config.seed, pad=False)
         v, f = read_mesh(item_dir / obj["files"]["ply"])
-        mesh_n = norm.apply(sample_mesh_surface(v, f, config.n_samples, config.seed))
+        mesh_n = norm.apply(sample_surface(v, f, config.n_samples, config.seed).points)
         scan_n = norm.apply(pts)
         evals[k] = ObjectEvaluation(
             truth[k].instance, truth[k].category, True, ev.visible, int(obj["instance"]), obj.get("source_id"),
             obj.get("category"),
             _chamfer_e2(mesh_n, truth_n), _poisson_e2(scan_n, truth_n, config) if config.poisson else float("nan"),
-            _chamfer_e2(_subsample(scan_n, config.n_samples, config.seed), truth_n), share)
+            _chamfer_e2(resample(scan_n, config.n_samples, config.seed, pad=False), truth_n), share)
     return ItemEvaluation(evals, spurious)
 
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
 import numpy as np
+from scipy.linalg import null_space
 
 from scan2cad_jrd.database.proximity import Probes, boxes_within, near_pairs
 from scan2cad_jrd.structures.cad_source import PartMesh
@@ -104,15 +105,14 @@ def contact_constraints(
 def nullspace_projection(a_mat: np.ndarray, n_params: int, *, rank_rtol: float = 1e-7) -> np.ndarray:
     """(n, n) float64 orthogonal projection ``N N^T`` onto the null space of ``a_mat`` ((R, n)).
 
-    Singular values at or below ``rank_rtol * s_max`` are treated as zero (dependent rows).
-    With no rows the projection is the identity.
+    Singular values at or below ``rank_rtol * s_max`` are treated as zero (dependent rows);
+    ``scipy.linalg.null_space`` gives the orthonormal basis N. With no rows the projection is the
+    identity.
     """
     a_mat = np.asarray(a_mat, np.float64).reshape(-1, n_params)
     if len(a_mat) == 0:
         return np.eye(n_params)
-    _, s, vt = np.linalg.svd(a_mat, full_matrices=True)
-    rank = int(np.sum(s > rank_rtol * s[0])) if s.size and s[0] > 0 else 0
-    null = vt[rank:].T
+    null = null_space(a_mat, rcond=rank_rtol)
     proj = null @ null.T
     return 0.5 * (proj + proj.T)
 

@@ -11,6 +11,7 @@ from typing import List, NamedTuple, Sequence
 
 import numpy as np
 
+from scan2cad_jrd.geometry.surface import sample_surface
 from scan2cad_jrd.structures.cad_source import CADSource, PartMesh
 
 
@@ -70,8 +71,6 @@ def allocate_samples(areas: np.ndarray, n_total: int, min_per_part: int) -> np.n
 def sample_parts(parts: Sequence[PartMesh], n_total: int, *, min_per_part: int, seed: int) -> PartSamples:
     """``n_total`` surface samples spread over the parts by area (at least ``min_per_part`` each),
     drawn with trimesh's area-weighted sampler from one seeded generator (deterministic)."""
-    import trimesh
-
     from scan2cad_jrd.database.proximity import part_areas
 
     rng = np.random.default_rng(seed)
@@ -80,11 +79,10 @@ def sample_parts(parts: Sequence[PartMesh], n_total: int, *, min_per_part: int, 
     part: List[np.ndarray] = []
     face: List[np.ndarray] = []
     for i, (m, k) in enumerate(zip(parts, counts)):
-        tm = trimesh.Trimesh(m.vertices, m.faces, process=False)
-        s, f = trimesh.sample.sample_surface(tm, int(k), seed=rng)
-        pts.append(np.asarray(s, np.float64))
+        s = sample_surface(m.vertices, m.faces, int(k), rng)
+        pts.append(s.points)
         part.append(np.full(int(k), i, np.int64))
-        face.append(np.asarray(f, np.int64))
+        face.append(s.face_index)
     return PartSamples(np.concatenate(pts), np.concatenate(part), np.concatenate(face))
 
 

@@ -1,7 +1,7 @@
 """Bilateral symmetry test of a source across the plane x = x0 (x0 = 0 in the canonical frame).
 
 The model's surface samples are mirrored across the plane and their exact distances to the model's
-surface are measured with an Open3D ray-casting scene. Mirror symmetry makes the other direction
+surface are measured (:func:`scan2cad_jrd.geometry.surface.point_mesh_distance`, Open3D ray casting). Mirror symmetry makes the other direction
 (surface to mirrored surface) the same number, so this one-sided test equals the two-sided
 chamfer: ``chamfer = 2 * mean(d^2)``. The model is symmetric when the RMS distance
 ``sqrt(mean(d^2))`` is below ``tolerance`` (model units).
@@ -12,7 +12,7 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from scan2cad_jrd.deps import open3d
+from scan2cad_jrd.geometry.surface import point_mesh_distance
 
 
 class SymmetryCheck(NamedTuple):
@@ -36,14 +36,7 @@ def check_x_symmetry(
 ) -> SymmetryCheck:
     """Test the mesh ``(vertices (V, 3), faces (F, 3))`` for mirror symmetry across x = x0 using its
     surface ``samples`` ((S, 3))."""
-    o3d = open3d()
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(np.ascontiguousarray(vertices, np.float32)),
-        o3d.core.Tensor(np.ascontiguousarray(faces, np.uint32)),
-    )
-    q = mirror_x(samples, x0).astype(np.float32)
-    d = scene.compute_distance(o3d.core.Tensor(q)).numpy().astype(np.float64)
+    d = point_mesh_distance(mirror_x(samples, x0), vertices, faces)
     msq = float(np.mean(d**2))
     rms = float(np.sqrt(msq))
     plane = np.array([1.0, 0.0, 0.0, x0]) if rms <= tolerance else None

@@ -24,6 +24,7 @@ import numpy as np
 
 from scan2cad_jrd.errors import DependencyError
 from scan2cad_jrd.geometry.deform import deform_points
+from scan2cad_jrd.geometry.transforms import apply_transform
 from scan2cad_jrd.io.atomic import atomic_path
 from scan2cad_jrd.io.meshes import write_scene_glb
 from scan2cad_jrd.structures import CADSource, PartMesh
@@ -41,12 +42,6 @@ PART_PALETTE = np.array([
 def part_colors(n: int) -> np.ndarray:
     """(n, 3) float64 palette colours for n parts."""
     return PART_PALETTE[np.arange(n) % len(PART_PALETTE)]
-
-
-def transform_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-    """points (N, 3) mapped by a 4x4 affine ``matrix`` → (N, 3) float64."""
-    m = as_array("matrix", matrix, np.float64, (4, 4))
-    return np.asarray(points, np.float64) @ m[:3, :3].T + m[:3, 3]
 
 
 def box_local_coordinates(source: CADSource) -> Tuple[np.ndarray, np.ndarray]:
@@ -79,7 +74,7 @@ def deform_source_parts(source: CADSource, part_parameters: np.ndarray,
         raise ValueError(f"part_parameters half-extents must be >= 0 (shape {params.shape})")
     m = np.eye(4) if world_from_object is None else as_array("world_from_object", world_from_object, np.float64, (4, 4))
     local, part = box_local_coordinates(source)
-    moved = transform_points(np.asarray(deform_points(local, part, params), np.float64), m)
+    moved = apply_transform(m, deform_points(local, part, params))
     flip = np.linalg.det(m[:3, :3]) < 0
     out, start = [], 0
     for mesh in source.parts:

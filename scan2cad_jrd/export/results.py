@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from scan2cad_jrd.geometry.surface import point_mesh_distance, sample_surface
 from scan2cad_jrd.structures import ObjectResult
 from scan2cad_jrd.structures._checks import as_array
 
@@ -90,28 +91,6 @@ class FitConfig:
             raise ValueError(f"thresholds must be positive, got {self.thresholds}")
 
 
-def sample_mesh_surface(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -> np.ndarray:
-    """(n, 3) float64 area-uniform surface samples of a triangle mesh (trimesh's sampler, seeded)."""
-    import trimesh
-
-    mesh = trimesh.Trimesh(vertices=np.asarray(vertices, np.float64), faces=np.asarray(faces, np.int64), process=False)
-    if mesh.area <= 0:
-        raise ValueError(f"cannot sample a mesh with zero area ({len(faces)} faces)")
-    pts, _ = trimesh.sample.sample_surface(mesh, int(n), seed=seed)
-    return np.asarray(pts, np.float64)
-
-
-def point_mesh_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(N,) float64 exact distance of each point (N, 3) to the triangle mesh (Open3D ray-casting scene)."""
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)),
-                        o3d.core.Tensor(np.asarray(faces, np.uint32)))
-    d = scene.compute_distance(o3d.core.Tensor(np.asarray(points, np.float32)), nthreads=1)
-    return d.numpy().astype(np.float64)
-
-
 def fit_figures(scan_points: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
                 config: FitConfig = FitConfig()) -> Dict[str, float]:
     """Fit of a mesh to the scan points of its object (see the module docstring for definitions).
@@ -121,8 +100,8 @@ def fit_figures(scan_points: np.ndarray, vertices: np.ndarray, faces: np.ndarray
     scan = as_array("scan_points", scan_points, np.float64, (None, 3))
     if len(scan) == 0:
         raise ValueError("scan_points must not be empty (shape (0, 3))")
-    samples = sample_mesh_surface(vertices, faces, config.n_samples, config.seed)
-    d_scan = point_mesh_distance(scan, vertices, faces)
+    samples = sample_surface(vertices, faces, config.n_samples, config.seed).points
+    d_scan = point_mesh_distance(scan, vertices, faces, n_threads=1)
     d_mesh, _ = cKDTree(scan).query(samples, k=1)
     out = {"chamfer_scan_to_mesh": float(np.mean(d_scan ** 2)), "n_scan_points": float(len(scan)),
            "n_mesh_samples": float(len(samples))}

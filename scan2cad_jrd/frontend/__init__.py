@@ -7,7 +7,6 @@ chains them.
 from scan2cad_jrd.frontend.denoise import DenoiseConfig, DenoiseResult, denoise, voxel_representatives
 from scan2cad_jrd.frontend.margins import MarginConfig, MarginGrid
 from scan2cad_jrd.frontend.objects import CanonicalObject, canonicalize, recanonicalize, uncanonicalize
-from scan2cad_jrd.frontend.planes import PlaneSearchConfig, Surface, extract_planes, ransac_plane
 from scan2cad_jrd.frontend.process import FrontendConfig, FrontendResult, process_scan
 from scan2cad_jrd.frontend.segment import (
     SegmentConfig,
@@ -20,6 +19,7 @@ from scan2cad_jrd.frontend.segment import (
 from scan2cad_jrd.frontend.support import SupportConfig, SupportRemoval, SupportResult, find_support, remove_support
 from scan2cad_jrd.frontend.units import UnitsConfig, UnitsResult, resolve_units, to_metres
 from scan2cad_jrd.frontend.yaw import TemplateChamferScorer, YawConfig, YawResult, YawScorer, estimate_yaw
+from scan2cad_jrd.geometry.planes import PlaneSearchConfig, Surface, extract_planes, ransac_plane
 
 __all__ = [
     "DenoiseConfig", "DenoiseResult", "denoise", "voxel_representatives",

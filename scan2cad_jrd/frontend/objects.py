@@ -16,6 +16,7 @@ from typing import Optional
 import numpy as np
 
 from scan2cad_jrd.geometry.canonical import Normalization, fit_normalization
+from scan2cad_jrd.geometry.transforms import apply_transform, rotation_z
 from scan2cad_jrd.structures._checks import as_array
 
 
@@ -24,16 +25,10 @@ def yaw_about_center(points: np.ndarray, yaw: float) -> np.ndarray:
     ``points`` (N, 3)."""
     lo, hi = points[:, :2].min(0), points[:, :2].max(0)
     c = np.r_[(lo + hi) / 2.0, 0.0]
-    cs, sn = np.cos(yaw), np.sin(yaw)
     m = np.eye(4)
-    m[:3, :3] = [[cs, -sn, 0.0], [sn, cs, 0.0], [0.0, 0.0, 1.0]]
+    m[:3, :3] = rotation_z(yaw)
     m[:3, 3] = c - m[:3, :3] @ c
     return m
-
-
-def apply_transform(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """points (N, 3) mapped by the 4x4 ``matrix`` -> (N, 3) float64."""
-    return np.asarray(points, np.float64) @ matrix[:3, :3].T + matrix[:3, 3]
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ import numpy as np
 
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.frontend.margins import MarginConfig, MarginGrid, band_from_residuals, floor_margin_grid
-from scan2cad_jrd.frontend.planes import PlaneSearchConfig, Surface, angle_deg, extract_planes, fit_plane, \
+from scan2cad_jrd.geometry.planes import PlaneSearchConfig, Surface, angle_deg, extract_planes, fit_plane, \
     merge_layers, with_min_fraction
 from scan2cad_jrd.structures import PointCloud
 

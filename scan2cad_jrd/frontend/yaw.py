@@ -21,8 +21,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from scan2cad_jrd.errors import InputError
-from scan2cad_jrd.frontend.objects import apply_transform, yaw_about_center
+from scan2cad_jrd.frontend.objects import yaw_about_center
 from scan2cad_jrd.geometry.canonical import normalize_points
+from scan2cad_jrd.geometry.resample import resample
+from scan2cad_jrd.geometry.transforms import apply_transform
 from scan2cad_jrd.structures._checks import as_array
 
 logger = logging.getLogger(__name__)
@@ -164,9 +166,7 @@ def estimate_yaw(points: np.ndarray, scorer: YawScorer, config: YawConfig = YawC
         raise ValueError(f"estimate_yaw needs at least 3 points, got shape {pts.shape}")
     if not isinstance(scorer, YawScorer):
         raise InputError(f"scorer must have a score(candidates) method, got {type(scorer).__name__}")
-    if len(pts) > config.max_points:
-        rng = np.random.default_rng(config.seed)
-        pts = pts[np.sort(rng.choice(len(pts), config.max_points, replace=False))]
+    pts = resample(pts, config.max_points, config.seed, pad=False)
     yaws = yaw_hypotheses(pts, config)
     scores = _score(scorer, pts, yaws)
     if config.refine_steps:

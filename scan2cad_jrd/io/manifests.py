@@ -11,7 +11,6 @@ every machine. The schema is documented in ``data_manifests/SCHEMA.md``::
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -22,13 +21,13 @@ from typing import Dict, List, NamedTuple, Optional, Tuple
 
 from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.io.atomic import write_json_atomic
+from scan2cad_jrd.io.checksums import sha256_file
 
 log = logging.getLogger(__name__)
 
 SCHEMA = "scan2cad-manifest/1"
 REPO_ROOT = Path(__file__).resolve().parents[2]
 _SHA_RE = re.compile(r"^[0-9a-f]{64}$")
-_CHUNK = 1 << 20
 
 
 class ManifestFile(NamedTuple):
@@ -121,15 +120,6 @@ class VerifyReport:
 
 
 # ----------------------------------------------------------------------------------------- helpers
-
-
-def sha256_file(path: PathLike) -> str:
-    """Hex SHA-256 digest of a file, read in 1 MiB chunks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(_CHUNK), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _list_files(root: Path, pattern: str, exclude: Optional[Path] = None) -> List[str]:

@@ -18,6 +18,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from scan2cad_jrd.errors import DependencyError, InputError, PathLike
+from scan2cad_jrd.geometry.surface import sample_surface
 from scan2cad_jrd.io.atomic import atomic_path
 from scan2cad_jrd.io.checks import check_input_file, read_head, wrong_format
 from scan2cad_jrd.io.headers import parse_pcd_header, parse_ply_header
@@ -383,7 +384,7 @@ def _sample(mesh, count: int, seed: int):
     """trimesh's area-weighted sampler: ``(points (count, 3), face index (count,), barycentric (count, 3))``."""
     import trimesh
 
-    pts, face_idx = trimesh.sample.sample_surface(mesh, count, seed=seed)
+    pts, face_idx = sample_surface(mesh.vertices, mesh.faces, count, seed)
     tri = mesh.triangles[face_idx]
     bary = trimesh.triangles.points_to_barycentric(tri, pts)
     return pts, face_idx, np.clip(bary, 0.0, 1.0)

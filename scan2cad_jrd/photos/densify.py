@@ -19,6 +19,7 @@ from typing import List, Optional, Sequence, Tuple
 import numpy as np
 
 from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.geometry.transforms import apply_transform
 from scan2cad_jrd.photos.intrinsics import opencv_from_colmap_K, scale_K
 from scan2cad_jrd.structures import PointCloud
 
@@ -274,8 +275,8 @@ def densify_pair(
     if depth_range is None:
         if sparse_points is None or len(sparse_points) == 0:
             return empty
-        pa = (np.asarray(sparse_points, np.float64) @ a.cam_from_world[:3, :3].T) + a.cam_from_world[:3, 3]
-        pb = (np.asarray(sparse_points, np.float64) @ b.cam_from_world[:3, :3].T) + b.cam_from_world[:3, 3]
+        pa = apply_transform(a.cam_from_world, sparse_points)
+        pb = apply_transform(b.cam_from_world, sparse_points)
         z = (pa @ r1.T)[:, 2][(pa[:, 2] > 0) & (pb[:, 2] > 0)]
         if len(z) < 5:
             return empty
@@ -317,8 +318,7 @@ def densify_pair(
     pts_rect = pts_rect[good_z]
     colors = left[ys, xs][good_z][:, ::-1].astype(np.float32) / 255.0
     pts_cam = pts_rect @ r1  # rectified -> first camera: x_cam = R1^T x_rect
-    world_from_cam = np.linalg.inv(a.cam_from_world)
-    pts_world = pts_cam @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
+    pts_world = apply_transform(np.linalg.inv(a.cam_from_world), pts_cam)
     log.debug("pair %s/%s: %d points", a.name, b.name, len(pts_world))
     return pts_world, colors
 

@@ -3,7 +3,7 @@
 * :func:`similarity_align` — the least-squares similarity (Umeyama) taking estimated camera centres
   onto the true ones (Open3D's point-to-point estimation with scaling).
 * :func:`camera_centre_errors` — per-camera centre errors after that alignment.
-* :func:`surface_distances` — unsigned distance of points to a triangle mesh (Open3D ray casting).
+* point-to-surface distances come from :func:`scan2cad_jrd.geometry.surface.point_mesh_distance`.
 * :func:`accuracy_completeness` — accuracy (distance of reconstructed points to the surface) and
   completeness (share of true surface samples with a reconstructed point within a threshold).
 """
@@ -13,6 +13,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from scan2cad_jrd.geometry.surface import point_mesh_distance
+from scan2cad_jrd.geometry.transforms import apply_transform
 from scan2cad_jrd.structures._checks import as_array
 
 
@@ -53,22 +55,8 @@ def camera_centre_errors(sfm_centres, gt_centres) -> CameraAlignment:
     src = as_array("sfm_centres", sfm_centres, np.float64, (None, 3))
     dst = as_array("gt_centres", gt_centres, np.float64, (len(src), 3))
     m = similarity_align(src, dst)
-    moved = src @ m[:3, :3].T + m[:3, 3]
+    moved = apply_transform(m, src)
     return CameraAlignment(m, np.linalg.norm(moved - dst, axis=1), float(np.cbrt(np.linalg.det(m[:3, :3]))))
-
-
-def surface_distances(points, vertices, faces) -> np.ndarray:
-    """(N,) float64 distance from each of ``points`` (N, 3) to the mesh ``vertices`` (V, 3), ``faces`` (F, 3)."""
-    import open3d as o3d
-
-    pts = as_array("points", points, np.float64, (None, 3))
-    v = as_array("vertices", vertices, np.float32, (None, 3))
-    f = as_array("faces", faces, np.uint32, (None, 3))
-    if len(pts) == 0:
-        return np.zeros(0)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(v), o3d.core.Tensor(f))
-    return scene.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy().astype(np.float64)
 
 
 class AccuracyCompleteness(NamedTuple):
@@ -94,7 +82,7 @@ def accuracy_completeness(points, vertices, faces, surface_samples, threshold: f
     gt = as_array("surface_samples", surface_samples, np.float64, (None, 3))
     if len(pts) == 0:
         return AccuracyCompleteness(float("inf"), float("inf"), 0.0, 0.0, float(threshold))
-    d = surface_distances(pts, vertices, faces)
+    d = point_mesh_distance(pts, vertices, faces)
     if len(gt):
         a = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(gt))
         b = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
@@ -108,7 +96,6 @@ __all__ = [
     "CameraAlignment",
     "similarity_align",
     "camera_centre_errors",
-    "surface_distances",
     "AccuracyCompleteness",
     "accuracy_completeness",
 ]

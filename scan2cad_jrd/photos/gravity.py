@@ -9,8 +9,10 @@ cues fix "up":
    plane, whose normal is up (this is exact under any pitch); when the headings all agree the mean
    up axis, made orthogonal to the common right axis, is used (roll is then removed, but a common
    pitch cannot be told from a tilt of the scene: the floor below fixes that).
-2. The floor or support plane: the largest RANSAC plane (Open3D) whose normal is within
-   ``max_floor_angle_deg`` of the camera estimate and which has the cameras above it.
+2. The floor or support plane: the largest plane of the project's seeded RANSAC
+   (:func:`scan2cad_jrd.geometry.planes.ransac_plane`, the front-end's plane fit; Open3D's
+   ``segment_plane`` is not repeatable) whose normal is within ``max_floor_angle_deg`` of the camera
+   estimate and which has the cameras above it.
 
 The result is ``gravity_from_sfm`` (4x4): up becomes +Z, the mean horizontal viewing direction
 becomes +Y (so the photographed front faces -Y, as DESIGN.md wants), the floor (when found) goes to
@@ -26,6 +28,7 @@ from typing import Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.geometry.planes import PlaneSearchConfig, fit_plane, ransac_plane
 from scan2cad_jrd.photos.densify import robust_diagonal
 
 log = logging.getLogger(__name__)
@@ -41,10 +44,11 @@ class GravityConfig:
         (the 2nd-98th percentile box), since SfM units are arbitrary.
     min_plane_fraction : a plane needs at least this fraction of the cloud's points.
     max_planes : planes extracted one after the other (walls and ceilings are rejected by angle/side).
-    ransac_iterations : Open3D ``segment_plane`` iterations.
+    ransac_iterations : RANSAC hypotheses per plane (:func:`scan2cad_jrd.geometry.planes.ransac_plane`).
     degenerate_spread : below this ratio of the 2nd to the 1st eigenvalue of the right-axis scatter
         the cameras are taken to share one heading (see the module notes).
     max_points : the plane search uses at most this many points (an even stride through the cloud).
+    seed : seed of the RANSAC hypotheses (the same points give the same floor).
     """
 
     use_floor: bool = True
@@ -55,6 +59,7 @@ class GravityConfig:
     ransac_iterations: int = 1000
     degenerate_spread: float = 0.05
     max_points: int = 20000
+    seed: int = 0
 
     def __post_init__(self) -> None:
         if not 0 < self.max_floor_angle_deg < 90:
@@ -165,26 +170,15 @@ def up_from_cameras(world_from_cameras, up_in_camera=None, degenerate_spread: fl
     return up if up @ mean_up >= 0 else -up
 
 
-def _refit_plane(points: np.ndarray) -> Tuple[np.ndarray, float]:
-    """Least-squares plane (unit normal, d) with ``n . x = d`` through ``points`` (K, 3)."""
-    c = points.mean(0)
-    _, _, vt = np.linalg.svd(points - c, full_matrices=False)
-    n = vt[-1]
-    return n, float(n @ c)
-
-
 def find_floor_plane(points, up, camera_centres, config: GravityConfig = GravityConfig()):
     """Find the support plane: ``(normal (3,), d, n_inliers)`` or None.
 
     points : (M, 3) float64 SfM points; up : (3,) camera-up estimate; camera_centres : (N, 3).
-    Planes are extracted with Open3D RANSAC one after another; a candidate's normal must be within
-    ``max_floor_angle_deg`` of ``up`` and the median camera must lie above it; the candidate with the
-    most inliers wins and is refitted by least squares on its inliers. The normal points up.
-    Open3D's RANSAC draws from its own generator, so the inlier set can vary slightly between runs;
-    the least-squares refit keeps the returned plane stable.
+    Planes are extracted one after another by the seeded RANSAC of :mod:`scan2cad_jrd.geometry.planes`
+    (one generator seeded by ``config.seed``, so the result is repeatable); a candidate's normal must
+    be within ``max_floor_angle_deg`` of ``up`` and the median camera must lie above it; the candidate
+    with the most inliers wins and is refitted by least squares on its inliers. The normal points up.
     """
-    import open3d as o3d
-
     pts = np.asarray(points, np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"points must have shape (M, 3), got {pts.shape}")
@@ -200,17 +194,18 @@ def find_floor_plane(points, up, camera_centres, config: GravityConfig = Gravity
         return None
     min_inliers = max(10, int(config.min_plane_fraction * len(pts)))
     cos_max = np.cos(np.deg2rad(config.max_floor_angle_deg))
+    search = PlaneSearchConfig(distance_threshold=thr, iterations=config.ransac_iterations, seed=config.seed)
+    rng = np.random.default_rng(config.seed)
     remaining = np.arange(len(pts))
     best = None
     for _ in range(config.max_planes):
         if len(remaining) < min_inliers:
             break
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[remaining]))
-        model, inl = pcd.segment_plane(thr, 3, config.ransac_iterations)
-        inl = np.asarray(inl, dtype=np.int64)
-        if len(inl) < min_inliers:
+        fit = ransac_plane(pts[remaining], search, rng)
+        if fit is None or len(fit.inliers) < min_inliers:
             break
-        n, d = _refit_plane(pts[remaining[inl]])
+        inl = fit.inliers
+        n, d = fit_plane(pts[remaining[inl]])
         if n @ up < 0:
             n, d = -n, -d
         above = np.median(cams @ n - d) > 0 if len(cams) else True

@@ -15,23 +15,9 @@ from pathlib import Path
 from typing import Any, Callable, Dict, Optional, Tuple
 
 from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.io.checksums import sha256_file
 
 logger = logging.getLogger(__name__)
-
-_CHUNK = 1 << 20
-
-
-def sha256_file(path: Path) -> str:
-    """Hex SHA-256 of a file's bytes (InputError naming the file when it cannot be read)."""
-    h = hashlib.sha256()
-    try:
-        with open(path, "rb") as f:
-            for block in iter(lambda: f.read(_CHUNK), b""):
-                h.update(block)
-    except OSError as e:
-        raise InputError(f"cannot read ({e.strerror or e})", path) from e
-    return h.hexdigest()
-
 
 def file_checksum(path: Optional[Path]) -> str:
     """Checksum of a resource: ``"<size>:<sha256>"``; a folder hashes its sorted files; None → "default"."""

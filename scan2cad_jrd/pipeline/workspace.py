@@ -31,7 +31,7 @@ from typing import Any, Dict, Mapping, Optional, Tuple
 
 from scan2cad_jrd.errors import InputError, StageError
 from scan2cad_jrd.io.atomic import write_json_atomic
-from scan2cad_jrd.pipeline.resources import sha256_file
+from scan2cad_jrd.io.checksums import sha256_file
 from scan2cad_jrd.pipeline.stage import StageResult
 
 logger = logging.getLogger(__name__)

@@ -17,6 +17,7 @@ from typing import List, Optional, Sequence, Union
 
 import numpy as np
 
+from scan2cad_jrd.geometry.transforms import apply_transform
 from scan2cad_jrd.structures._checks import as_array
 
 Generator = np.random.Generator
@@ -153,7 +154,7 @@ def project(points: np.ndarray, intrinsics: PinholeIntrinsics, world_from_camera
     """
     pts = as_array("points", points, np.float64, (None, 3))
     c = camera_from_world(world_from_camera)
-    pc = pts @ c[:3, :3].T + c[:3, 3]
+    pc = apply_transform(c, pts)
     z = pc[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         x = intrinsics.fx * pc[:, 0] / z + intrinsics.cx

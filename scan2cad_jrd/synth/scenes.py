@@ -15,6 +15,8 @@ from typing import Callable, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
+from scan2cad_jrd.geometry.surface import sample_surface
+from scan2cad_jrd.geometry.transforms import apply_transform, rotation_z, yaw_transform
 from scan2cad_jrd.structures import CADSource
 from scan2cad_jrd.synth.cameras import SeedLike, as_generator, scan_trajectory
 from scan2cad_jrd.synth.scanner import LabelledMesh, RaycastTarget, ScannerConfig, ScanResult, Shader, scan_meshes
@@ -163,9 +165,8 @@ class Scene:
         clutter (its own instance id, part 0). Materials: floor 0, walls 1, instance i -> 2 + i."""
         out = [self.floor] + list(self.wall_meshes)
         for o in self.objects:
-            m = o.world_from_object
             for p, part in enumerate(o.source.parts):
-                v = part.vertices @ m[:3, :3].T + m[:3, 3]
+                v = apply_transform(o.world_from_object, part.vertices)
                 out.append(LabelledMesh(v, part.faces, o.instance_id, p, FIRST_OBJECT_MATERIAL + o.instance_id,
                                         name=f"{o.source.source_id}/{part.name}"))
         for c in self.clutter:
@@ -227,8 +228,7 @@ def box_mesh(center: Sequence[float], size: Sequence[float]) -> Tuple[np.ndarray
 
 def rectangle_corners(center: np.ndarray, half: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """(..., 4, 2) corners of rectangles with centres (..., 2), half extents (..., 2), angles (...)."""
-    c, s = np.cos(angle), np.sin(angle)
-    rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (..., 2, 2)
+    rot = rotation_z(angle)[..., :2, :2]  # (..., 2, 2)
     signs = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], float)
     local = signs * np.asarray(half)[..., None, :]
     return np.asarray(center)[..., None, :] + np.einsum("...ij,...kj->...ki", rot, local)
@@ -261,22 +261,6 @@ def _object_frame_footprint(source: CADSource, scale: float):
     return (lo + hi) / 2 * scale, (hi - lo) / 2 * scale
 
 
-def _similarity(yaw: float, scale: float, translation: Sequence[float]) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    m = np.eye(4)
-    m[:3, :3] = scale * np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    m[:3, 3] = translation
-    return m
-
-
-def _sample_surface(vertices: np.ndarray, faces: np.ndarray, face_part: np.ndarray, n: int, seed: int):
-    import trimesh
-
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
-    pts, fidx = trimesh.sample.sample_surface(mesh, n, seed=seed)
-    return np.asarray(pts, np.float64), face_part[fidx].astype(np.int64)
-
-
 # ---------------------------------------------------------------------------------------------- compose
 
 
@@ -290,7 +274,7 @@ def _place(rng, cfg: SceneConfig, half_room, walls, centre_off, half, placed: Li
             yaw = _YAW_AWAY_FROM[side]
         else:
             yaw = float(rng.uniform(-math.pi, math.pi))
-        corners0 = rectangle_corners(_rot2(yaw) @ centre_off, half, yaw)
+        corners0 = rectangle_corners(rotation_z(yaw)[:2, :2] @ centre_off, half, yaw)
         lo, hi = corners0.min(0), corners0.max(0)
         span_lo, span_hi = -inner - lo, inner - hi
         if np.any(span_lo > span_hi):
@@ -305,11 +289,6 @@ def _place(rng, cfg: SceneConfig, half_room, walls, centre_off, half, placed: Li
             continue
         return yaw, t, corners, side
     return None
-
-
-def _rot2(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s], [s, c]])
 
 
 def _top_support(source: CADSource):
@@ -358,8 +337,8 @@ def _clutter_for(rng, cfg: SceneConfig, obj: SceneObject, first_id: int) -> List
             dims = (float(size[0]), float(size[0]), float(size[2]))
         yaw = obj.yaw + float(rng.uniform(-math.pi, math.pi))
         local = m[:3, :3] @ np.array([xy[0] / s, xy[1] / s, top]) + m[:3, 3]
-        pose = _similarity(yaw, 1.0, local + np.array([0.0, 0.0, size[2] / 2 + 1e-4]))
-        v = np.asarray(mesh.vertices) @ pose[:3, :3].T + pose[:3, 3]
+        pose = yaw_transform(yaw, local + np.array([0.0, 0.0, size[2] / 2 + 1e-4]))
+        v = apply_transform(pose, mesh.vertices)
         items.append(ClutterItem(first_id + len(items), kind, obj.instance_id, pose, dims, v,
                                  np.asarray(mesh.faces, np.int64)))
     return items
@@ -410,10 +389,11 @@ def compose_scene(config: SceneConfig = SceneConfig(), seed: int = 0,
             log.debug("scene %s: a %s did not fit, left out", seed, category)
             continue
         yaw, txy, corners, side = spot
-        pose = _similarity(yaw, scale, (txy[0], txy[1], 0.0))
+        pose = yaw_transform(yaw, (txy[0], txy[1], 0.0), scale)
         v, f, fp = source.merged_mesh()
-        v = v @ pose[:3, :3].T + pose[:3, 3]
-        pts, ppart = _sample_surface(v, f, fp, config.gt_samples, int(rng.integers(2**31)))
+        v = apply_transform(pose, v)
+        pts, fidx = sample_surface(v, f, config.gt_samples, int(rng.integers(2**31)))
+        ppart = fp[fidx]
         objects.append(SceneObject(len(objects), source.category, source, pose, corners, side, v, f, fp, pts, ppart))
         placed.append(corners)
 
@@ -483,7 +463,7 @@ def object_meshes(source: CADSource, world_from_object: Optional[np.ndarray] = N
     m = np.eye(4) if world_from_object is None else np.asarray(world_from_object, np.float64)
     out = []
     for p, part in enumerate(source.parts):
-        out.append(LabelledMesh(part.vertices @ m[:3, :3].T + m[:3, 3], part.faces, instance, p,
+        out.append(LabelledMesh(apply_transform(m, part.vertices), part.faces, instance, p,
                                 FIRST_OBJECT_MATERIAL + instance, part.name))
     if floor:
         v = np.concatenate([o.vertices for o in out])

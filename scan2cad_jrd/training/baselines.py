@@ -26,7 +26,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from scan2cad_jrd.geometry.canonical import normalize_points
 from scan2cad_jrd.geometry.chamfer import chamfer_distance
+from scan2cad_jrd.geometry.resample import random_subsets, resample_indices
+from scan2cad_jrd.geometry.transforms import rotation_z
 from scan2cad_jrd.models.deformation import DeformationNetwork
 from scan2cad_jrd.models.inference import SourceIndex
 from scan2cad_jrd.models.pointnet import PointNetEncoder
@@ -61,7 +64,7 @@ def source_chamfer_matrix(index: SourceIndex, n_points: int = 512, chunk: int = 
     pts = index.batch.samples
     s = pts.shape[1]
     if 0 < n_points < s:
-        pts = pts[:, np.sort(np.random.default_rng(seed).choice(s, n_points, replace=False))]
+        pts = pts[:, resample_indices(s, n_points, seed)]
     n = len(pts)
     iu, ju = np.triu_indices(n, k=1)
     vals = np.empty(len(iu), np.float64)
@@ -113,34 +116,22 @@ def classical_mds(distances: np.ndarray, dim: int) -> MDSResult:
     return MDSResult(v[:, keep] * np.sqrt(w[keep]), w[keep], float(w[keep].sum() / total))
 
 
-def _renormalise(pts: np.ndarray) -> np.ndarray:
-    """(B, N, 3) -> each cloud centred on its bounding-box centre and scaled to unit diagonal
-    (the shared canonical normalisation, vectorised over the batch)."""
-    lo, hi = pts.min(1, keepdims=True), pts.max(1, keepdims=True)
-    diag = np.linalg.norm(hi - lo, axis=-1, keepdims=True)
-    return (pts - (lo + hi) / 2) / np.maximum(diag, 1e-9)
-
-
 def _augment(pts: np.ndarray, n_points: int, rng: np.random.Generator, yaw_deg: float, scale: float) -> np.ndarray:
     """Random ``n_points`` subset of each cloud (B, S, 3), random yaw and anisotropic scale, then the
     canonical normalisation again (the jitter the targets carry)."""
     b, s, _ = pts.shape
-    idx = np.argsort(rng.random((b, s)), axis=1)[:, :n_points] if n_points < s else np.broadcast_to(np.arange(s), (b, s))
-    sub = np.take_along_axis(pts, idx[..., None], axis=1)
-    yaw = np.deg2rad(rng.uniform(-yaw_deg, yaw_deg, b))
-    c, si = np.cos(yaw), np.sin(yaw)
-    rot = np.zeros((b, 3, 3))
-    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -si, si, c, 1.0
+    sub = np.take_along_axis(pts, random_subsets(rng, b, s, n_points)[..., None], axis=1) if n_points < s else pts
+    rot = rotation_z(np.deg2rad(rng.uniform(-yaw_deg, yaw_deg, b)))
     sc = 1.0 + rng.uniform(-scale, scale, (b, 1, 3))
     out = np.einsum("bij,bnj->bni", rot, sub) * sc
-    return _renormalise(out).astype(np.float32)
+    return normalize_points(out)[0].astype(np.float32)
 
 
 def _fixed_subset(pts: np.ndarray, n: int, seed: int) -> np.ndarray:
-    s = pts.shape[1]
-    if n <= 0 or n >= s:
+    """(B, S, 3) -> (B, min(n, S), 3) float32: the same seeded subset of every cloud (all when n <= 0)."""
+    if n <= 0:
         return np.ascontiguousarray(pts, np.float32)
-    return np.ascontiguousarray(pts[:, np.sort(np.random.default_rng(seed).choice(s, n, replace=False))], np.float32)
+    return np.ascontiguousarray(pts[:, resample_indices(pts.shape[1], n, seed, pad=False)], np.float32)
 
 
 @dataclass(frozen=True)
@@ -325,7 +316,7 @@ def train_classifier(index: SourceIndex, train: TargetSet, labels: np.ndarray,
     n_pts = min(config.n_points, pts.shape[1])
     for step in range(config.steps):
         pick = rng.choice(len(train), size=config.batch_size, replace=len(train) < config.batch_size)
-        sel = np.argsort(rng.random((len(pick), pts.shape[1])), axis=1)[:, :n_pts]
+        sel = random_subsets(rng, len(pick), pts.shape[1], n_pts)
         x = torch.from_numpy(np.take_along_axis(pts[pick], sel[..., None], axis=1))
         loss = nn.functional.cross_entropy(model(x), y_all[pick])
         opt.zero_grad(set_to_none=True)

@@ -42,6 +42,7 @@ import torch
 from scan2cad_jrd.geometry.chamfer import chamfer_distance, one_sided_chamfer
 from scan2cad_jrd.geometry.deform import deform_samples, take_sources
 from scan2cad_jrd.geometry.direct_optimization import DOConfig, direct_optimize
+from scan2cad_jrd.geometry.resample import resample_indices
 from scan2cad_jrd.models.deformation import DeformationNetwork
 from scan2cad_jrd.models.inference import SourceIndex, retrieve
 from scan2cad_jrd.structures.source_batch import SourceBatch
@@ -194,7 +195,7 @@ def _fixed_index(n_total: int, n: int, seed: int) -> Optional[torch.Tensor]:
     """A seeded sorted subset of ``n`` of ``n_total`` indices, or None when no thinning is needed."""
     if n <= 0 or n >= n_total:
         return None
-    return torch.from_numpy(np.sort(np.random.default_rng(seed).choice(n_total, n, replace=False)))
+    return torch.from_numpy(resample_indices(n_total, n, seed))
 
 
 def _thin(points: torch.Tensor, idx: Optional[torch.Tensor]) -> torch.Tensor:

@@ -22,6 +22,7 @@ import torch
 
 from scan2cad_jrd.deps import open3d
 from scan2cad_jrd.geometry.chamfer import chamfer_distance, one_sided_chamfer
+from scan2cad_jrd.geometry.surface import sample_surface, surface_area
 from scan2cad_jrd.training.evaluate import MethodResult
 from scan2cad_jrd.training.targets import TargetSet
 
@@ -99,16 +100,10 @@ def poisson_mesh(points: np.ndarray, config: PoissonConfig = PoissonConfig()) ->
 def poisson_samples(points: np.ndarray, config: PoissonConfig = PoissonConfig()) -> Optional[np.ndarray]:
     """(n_samples, 3) float32 surface samples of the Poisson mesh of ``points``, or None when the
     trimmed mesh has no area left."""
-    import trimesh
-
     m = poisson_mesh(points, config)
-    if len(m.faces) == 0:
+    if len(m.faces) == 0 or not surface_area(m.vertices, m.faces) > 0:
         return None
-    tm = trimesh.Trimesh(m.vertices, m.faces, process=False)
-    if not tm.area > 0:
-        return None
-    s, _ = trimesh.sample.sample_surface(tm, config.n_samples, seed=config.seed)
-    return np.asarray(s, np.float32)
+    return sample_surface(m.vertices, m.faces, config.n_samples, config.seed).points.astype(np.float32)
 
 
 def evaluate_poisson(targets: TargetSet, config: PoissonConfig = PoissonConfig(), name: str = "Poisson (scan)") -> MethodResult:

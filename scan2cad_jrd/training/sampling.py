@@ -10,6 +10,7 @@ from typing import Callable, Optional, Tuple
 
 import numpy as np
 
+from scan2cad_jrd.geometry.resample import random_subsets
 from scan2cad_jrd.structures._checks import as_array
 from scan2cad_jrd.structures.source_batch import SourceGeometry
 
@@ -32,9 +33,7 @@ def array_target_sampler(targets: np.ndarray, n_points: Optional[int] = None) ->
         rows = rng.integers(0, t, size=count)
         if n_points is None or n_points == n:
             return targets[rows]
-        # argsort of uniform keys = an independent random subset per cloud, without a Python loop.
-        pick = np.argsort(rng.random((count, n)), axis=1)[:, :n_points]
-        return targets[rows[:, None], pick]
+        return targets[rows[:, None], random_subsets(rng, count, n, n_points)]
 
     return sample
 

@@ -15,9 +15,11 @@ from dataclasses import dataclass
 from typing import List, Sequence
 
 import numpy as np
-import trimesh
 
 from scan2cad_jrd.geometry.canonical import fit_normalization
+from scan2cad_jrd.geometry.resample import resample
+from scan2cad_jrd.geometry.surface import sample_surface
+from scan2cad_jrd.geometry.transforms import rotation_z
 from scan2cad_jrd.structures.cad_source import CADSource
 
 logger = logging.getLogger(__name__)
@@ -87,25 +89,8 @@ class TargetSet:
 
 def _jitter_matrix(rng: np.random.Generator, config: TargetConfig) -> np.ndarray:
     yaw = np.deg2rad(rng.uniform(-config.yaw_jitter_deg, config.yaw_jitter_deg))
-    c, s = np.cos(yaw), np.sin(yaw)
-    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     scale = 1.0 + rng.uniform(-config.scale_jitter, config.scale_jitter, size=3)
-    return rot @ np.diag(scale)
-
-
-def _resample(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-    """Exactly ``n`` points: a random subset, or all points plus random repeats when fewer."""
-    if len(points) >= n:
-        return points[rng.choice(len(points), n, replace=False)]
-    extra = rng.choice(len(points), n - len(points), replace=True)
-    return np.concatenate([points, points[extra]])
-
-
-def surface_samples(source: CADSource, n: int, seed: int) -> np.ndarray:
-    """(n, 3) float64 uniform surface samples of all parts of ``source`` (trimesh, seeded)."""
-    v, f, _ = source.merged_mesh()
-    pts, _ = trimesh.sample.sample_surface(trimesh.Trimesh(v, f, process=False), n, seed=seed)
-    return np.asarray(pts, np.float64)
+    return rotation_z(yaw) @ np.diag(scale)
 
 
 def _partial_scan_points(source: CADSource, rng: np.random.Generator, config: TargetConfig) -> np.ndarray:
@@ -123,12 +108,14 @@ def make_target(source: CADSource, partial: bool, config: TargetConfig, seed: in
     """One target. Returns ``(points (N, 3) float32, complete (N, 3) float32)`` in the target's
     canonical frame, or None when a partial scan saw too little of the object (< 64 points)."""
     rng = np.random.default_rng(seed)
-    complete = surface_samples(source, config.n_points, seed)
+    v, f, _ = source.merged_mesh()
+    complete = sample_surface(v, f, config.n_points, seed).points
     if partial:
         seen = _partial_scan_points(source, rng, config)
         if len(seen) < 64:
             return None
-        seen = _resample(seen, config.n_points, rng)
+        # exactly n_points, in the draw's random order (sort=False keeps the stored targets as before)
+        seen = resample(seen, config.n_points, rng, sort=False)
     else:
         seen = complete
     m = _jitter_matrix(rng, config)

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import scipy.linalg
 from db_shapes import box_chair_parts, box_part
 
 from scan2cad_jrd.database.contacts import (
@@ -137,7 +136,9 @@ def test_constraints_and_projection_against_slow_references(chair_record):
     np.testing.assert_array_equal(a_mat, _slow_constraints(s.contacts, s.contact_points, s.box_centers, s.box_half_extents))
     theta0 = s.default_parameters().reshape(-1)
     np.testing.assert_allclose(a_mat @ theta0, 0.0, atol=1e-12)
-    n = scipy.linalg.null_space(a_mat)
+    # reference: numpy's SVD, the rows of V^T past the numerical rank span the null space
+    _, sv, vt = np.linalg.svd(a_mat, full_matrices=True)
+    n = vt[int(np.sum(sv > 1e-7 * sv[0])):].T
     proj = nullspace_projection(a_mat, a_mat.shape[1])
     np.testing.assert_allclose(proj, n @ n.T, atol=1e-10)
     np.testing.assert_allclose(chair_record.geometry.projection, proj, atol=1e-6)
@@ -190,3 +191,12 @@ def test_symmetry_detected_and_rejected():
     s = sample_parts(parts, 1024, min_per_part=8, seed=0).points
     res = check_x_symmetry(v, f, s, tolerance=0.01, x0=0.0)
     assert res.plane is None and res.chamfer == pytest.approx(2 * res.rms**2)
+
+
+def test_projection_rank_tolerance_known_answer():
+    """A singular value at or below ``rank_rtol * s_max`` counts as zero: diag(1, 1e-9) has a 1-D
+    null space at the default tolerance and none at a tighter one."""
+    a = np.diag([1.0, 1e-9])
+    np.testing.assert_allclose(nullspace_projection(a, 2), np.diag([0.0, 1.0]), atol=1e-15)
+    np.testing.assert_allclose(nullspace_projection(a, 2, rank_rtol=1e-12), np.zeros((2, 2)), atol=1e-15)
+    np.testing.assert_allclose(nullspace_projection(np.zeros((3, 2)), 2), np.eye(2), atol=1e-15)

@@ -16,7 +16,8 @@ from pipeline_test_stages import box_source, make_registry, write_pipeline, writ
 from scan2cad_jrd.export.meshes import deform_source_parts
 from scan2cad_jrd.export.preview import PreviewConfig, render_preview
 from scan2cad_jrd.export.report import render_index
-from scan2cad_jrd.export.results import compose_similarity, sample_mesh_surface
+from scan2cad_jrd.export.results import compose_similarity
+from scan2cad_jrd.geometry.surface import sample_surface
 from scan2cad_jrd.io.meshes import read_mesh_parts
 from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
 
@@ -41,7 +42,7 @@ def _links(html_text):
 def _table_scan(path: Path, offset, seed):
     src = box_source()
     v, f, _ = src.merged_mesh()
-    pts = sample_mesh_surface(v, f, 3000, seed)
+    pts = sample_surface(v, f, 3000, seed).points
     pts = pts[pts[:, 1] < 0.1] * 1.5 + np.asarray(offset)  # a partial view, scaled and moved
     np.save(path, pts)
     return pts
@@ -126,7 +127,7 @@ def test_points_and_meshes_share_the_camera_and_are_upright():
     cap = trimesh.creation.box(extents=[0.2, 0.2, 0.2])
     cap.apply_translation([0.3, 0.0, 1.0])
     pm = [PartMesh(box.vertices, box.faces, name="box"), PartMesh(cap.vertices, cap.faces, name="cap")]
-    pts = sample_mesh_surface(box.vertices, box.faces, 20000, 0)
+    pts = sample_surface(box.vertices, box.faces, 20000, 0).points
     img = render_preview(pts, pm[:1], pm, PreviewConfig(panel_size=128, titles=False)).astype(int)
     a = img[:, :128].min(axis=2) < 230
     b = img[:, 130:258].min(axis=2) < 230

@@ -9,7 +9,8 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from scan2cad_jrd.export.results import (FitConfig, compose_similarity, decompose_similarity, fit_figures,
-                                         item_result, object_record, sample_mesh_surface)
+                                         item_result, object_record)
+from scan2cad_jrd.geometry.surface import sample_surface
 from scan2cad_jrd.structures import ObjectResult
 
 
@@ -62,7 +63,7 @@ def _unit_box():
 
 def test_fit_of_points_on_the_mesh_is_perfect():
     v, f = _unit_box()
-    scan = sample_mesh_surface(v, f, 20000, seed=1)
+    scan = sample_surface(v, f, 20000, seed=1).points
     fit = fit_figures(scan, v, f, FitConfig(n_samples=20000, seed=0))
     assert fit["chamfer_scan_to_mesh"] < 1e-4
     assert fit["recall@0.02"] == 1.0 and fit["precision@0.05"] > 0.99 and fit["fscore@0.05"] > 0.99
@@ -98,7 +99,7 @@ def test_fit_figures_match_brute_force_references():
     d = _box_distance(scan)
     assert got["chamfer_scan_to_mesh"] == pytest.approx((d ** 2).mean(), rel=1e-5)
     assert got["recall@0.05"] == pytest.approx((d <= 0.05).mean(), abs=1 / 300 + 1e-12)
-    samples = sample_mesh_surface(v, f, cfg.n_samples, cfg.seed)
+    samples = sample_surface(v, f, cfg.n_samples, cfg.seed).points
     d2 = ((scan[:, None, :] - samples[None]) ** 2).sum(-1)
     assert got["precision@0.05"] == pytest.approx((np.sqrt(d2.min(0)) <= 0.05).mean())
 

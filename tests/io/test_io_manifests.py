@@ -9,6 +9,7 @@ import shutil
 import pytest
 
 from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.io.checksums import sha256_file
 from scan2cad_jrd.io.manifests import (
     REPO_ROOT,
     SCHEMA,
@@ -16,7 +17,6 @@ from scan2cad_jrd.io.manifests import (
     ManifestRoot,
     load_manifest,
     resolve_root,
-    sha256_file,
     verify_manifest,
     write_manifest,
 )

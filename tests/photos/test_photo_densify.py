@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.geometry.surface import point_mesh_distance
 from scan2cad_jrd.photos.densify import (
     DenseConfig,
     StereoView,
@@ -12,7 +13,6 @@ from scan2cad_jrd.photos.densify import (
     load_view,
     select_pairs,
 )
-from scan2cad_jrd.photos.evaluate import surface_distances
 from scan2cad_jrd.synth.cameras import PinholeIntrinsics, camera_from_world, look_at
 from scan2cad_jrd.synth.noise import NoiseConfig
 from scan2cad_jrd.synth.scanner import ScannerConfig, scan_meshes
@@ -41,7 +41,7 @@ def _sparse(scene, pose):
 
 
 def _check_surface(points, v, f, depth):
-    d = surface_distances(points, v, f)
+    d = point_mesh_distance(points, v, f)
     # Measured: median 0.3 % of the depth, 99.6 % of the points within 4 % (a 0.3 px disparity
     # error at f = 286 px, B = 0.3 m, z = 2.7 m is 2.6 cm, about 1 % of the depth).
     assert np.median(d) < 0.006 * depth
@@ -103,7 +103,7 @@ def test_densify_views_fuses(room):
     cloud, pairs = densify_views(views, sparse, vis, DenseConfig(partners_per_image=1))
     assert len(pairs) >= 2 and all(n > 0 for _, _, n in pairs)
     assert cloud.units == "sfm" and len(cloud) > 1000 and cloud.colors.shape == (len(cloud), 3)
-    d = surface_distances(cloud.points, v, f)
+    d = point_mesh_distance(cloud.points, v, f)
     assert np.median(d) < 0.01 * depth
 
 

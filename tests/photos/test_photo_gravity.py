@@ -114,6 +114,20 @@ def test_find_floor_plane_skips_walls_and_ceiling():
     assert _angle(n, [0, 0, 1]) < 0.5 and abs(d) < 0.01 and inliers >= 3000
 
 
+def test_find_floor_plane_is_repeatable():
+    """The floor search is the project's seeded RANSAC: the same points and seed give the same plane
+    to the last bit (Open3D's segment_plane did not); another seed finds the same floor."""
+    rng = np.random.default_rng(8)
+    pts = _room_points(rng)
+    cams = _orbit(8, rng, radius=1.5)[:, :3, 3]
+    a = find_floor_plane(pts, [0, 0, 1], cams)
+    b = find_floor_plane(pts, [0, 0, 1], cams)
+    np.testing.assert_array_equal(a[0], b[0])
+    assert a[1:] == b[1:]
+    c = find_floor_plane(pts, [0, 0, 1], cams, GravityConfig(seed=1))
+    assert _angle(c[0], a[0]) < 0.1 and abs(c[1] - a[1]) < 1e-3
+
+
 def test_estimate_gravity_sfm_frame():
     rng = np.random.default_rng(4)
     poses = _orbit(10, rng, radius=1.5, roll_deg=3.0)

@@ -2,8 +2,9 @@
 similarity alignment, gravity, dense points against the true surface, outputs, model reuse."""
 import numpy as np
 
+from scan2cad_jrd.geometry.surface import point_mesh_distance
 from scan2cad_jrd.photos import ReconstructConfig, reconstruct
-from scan2cad_jrd.photos.evaluate import accuracy_completeness, camera_centre_errors, surface_distances
+from scan2cad_jrd.photos.evaluate import accuracy_completeness, camera_centre_errors
 
 
 def _alignment(result, photos):
@@ -47,7 +48,7 @@ def test_sparse_and_dense_points_near_surface(room_reconstruction, room_photos):
     m = al.gt_from_sfm
     thr = 0.01 * room_photos.radius
     sparse = r.sparse_cloud.points @ m[:3, :3].T + m[:3, 3]
-    ds = surface_distances(sparse, room_photos.vertices, room_photos.faces)
+    ds = point_mesh_distance(sparse, room_photos.vertices, room_photos.faces)
     assert np.median(ds) < 0.3 * thr and np.mean(ds < thr) > 0.9
     dense = r.dense_cloud.points @ m[:3, :3].T + m[:3, 3]
     assert r.cloud is r.dense_cloud and len(dense) > 10 * len(sparse)

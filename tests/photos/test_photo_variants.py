@@ -5,8 +5,9 @@ import shutil
 import numpy as np
 from PIL import Image
 
+from scan2cad_jrd.geometry.surface import point_mesh_distance
 from scan2cad_jrd.photos import DenseConfig, ReconstructConfig, reconstruct
-from scan2cad_jrd.photos.evaluate import camera_centre_errors, surface_distances
+from scan2cad_jrd.photos.evaluate import camera_centre_errors
 
 
 def test_largest_model_kept_others_reported(photo_helpers, tmp_path):
@@ -50,5 +51,5 @@ def test_exif_rotated_photos_keep_gravity(room_photos, tmp_path):
     assert np.degrees(np.arccos(r.gravity.up_sfm @ true_up)) < 1.0
     # Densification reads the stored (sideways) pixels too, so its points lie on the surface.
     m = al.gt_from_sfm
-    d = surface_distances(r.dense_cloud.points @ m[:3, :3].T + m[:3, 3], room_photos.vertices, room_photos.faces)
+    d = point_mesh_distance(r.dense_cloud.points @ m[:3, :3].T + m[:3, 3], room_photos.vertices, room_photos.faces)
     assert len(d) > 20000 and np.median(d) < 0.005 * room_photos.radius

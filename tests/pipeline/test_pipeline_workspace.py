@@ -7,7 +7,8 @@ import os
 import pytest
 
 from scan2cad_jrd.errors import InputError, StageError
-from scan2cad_jrd.pipeline.resources import ResourceCache, sha256_file
+from scan2cad_jrd.io.checksums import sha256_file
+from scan2cad_jrd.pipeline.resources import ResourceCache
 from scan2cad_jrd.pipeline.stage import StageResult
 from scan2cad_jrd.pipeline.workspace import MARKER_NAME, ItemWorkspace, stage_files
 

@@ -32,6 +32,7 @@ from scan2cad_jrd.errors import InputError, PathLike, StageError
 from scan2cad_jrd.frontend.denoise import DenoiseConfig
 from scan2cad_jrd.frontend.segment import SegmentConfig
 from scan2cad_jrd.frontend.support import SupportConfig
+from scan2cad_jrd.geometry.transforms import apply_transform
 from scan2cad_jrd.io.atomic import write_json_atomic
 from scan2cad_jrd.pipeline.artifacts import ObjectEntry, read_cloud, read_objects, write_cloud, write_objects
 from scan2cad_jrd.pipeline.stage import Stage, StageInputs, StageResult
@@ -89,10 +90,6 @@ def latest_frame(inputs: StageInputs) -> ScanFrame:
     if not any("frame" in r.outputs for r in inputs.upstream.values()):
         return IDENTITY_FRAME
     return read_frame(inputs.latest("frame")[1])
-
-
-def _apply(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
-    return points @ matrix[:3, :3].T + matrix[:3, 3]
 
 
 def _metric(cloud: PointCloud, frame: ScanFrame) -> PointCloud:
@@ -254,7 +251,7 @@ class SegmentStage(Stage):
         cloud = _latest_cloud(inputs)
         frame = latest_frame(inputs)
         up = frame.up_frame_from_input
-        seg_cloud = PointCloud(_apply(up, cloud.points), attributes=dict(cloud.attributes), units="m")
+        seg_cloud = PointCloud(apply_transform(up, cloud.points), attributes=dict(cloud.attributes), units="m")
         attr = config.instance_attribute
         if attr and attr in cloud.attributes:
             seg = instances_from_attribute(seg_cloud, attr)

@@ -12,6 +12,7 @@ from typing import Callable, ClassVar, Optional
 import numpy as np
 
 from scan2cad_jrd.errors import StageError
+from scan2cad_jrd.geometry.transforms import apply_transform
 from scan2cad_jrd.io.atomic import write_json_atomic
 from scan2cad_jrd.pipeline.artifacts import read_results
 from scan2cad_jrd.pipeline.resources import open_source_database
@@ -43,7 +44,7 @@ class ReportStage(Stage):
 
     def run(self, inputs: StageInputs, config: ReportConfig, workspace) -> StageResult:
         # heavy imports (torch, open3d) at run time keep default_registry() light
-        from scan2cad_jrd.export.meshes import deform_source_parts, transform_points
+        from scan2cad_jrd.export.meshes import deform_source_parts
         from scan2cad_jrd.export.preview import PreviewConfig, write_preview
 
         preview_config = PreviewConfig(panel_size=config.panel_size, max_points=config.max_points)
@@ -57,7 +58,7 @@ class ReportStage(Stage):
         for e in entries:
             res = e.result
             source = db.get(res.source_id)
-            pts = transform_points(e.read_points(inputs.item_dir).points, np.linalg.inv(res.world_from_object))
+            pts = apply_transform(np.linalg.inv(res.world_from_object), e.read_points(inputs.item_dir).points)
             title = f"deformed: {res.source_id}"
             path = write_preview(workspace.dir / "previews" / f"{object_folder_name(e.instance, res.source_id)}.png",
                                  pts, source.parts, deform_source_parts(source, res.part_parameters),

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from scan2cad_jrd.frontend.planes import (
+from scan2cad_jrd.geometry.planes import (
     PlaneSearchConfig,
     Surface,
     angle_deg,

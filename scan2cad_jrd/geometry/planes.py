@@ -7,6 +7,10 @@ RANSAC draws from a ``numpy.random.Generator``, scores all hypotheses at once on
 (vectorised), and mixes global triplets with *local* ones (two points among the first one's
 neighbours), which find small planes — a wall behind furniture holding 2 % of the points — that
 global triplets almost never sample (probability ``w**3`` per draw instead of about ``w``).
+
+The one plane fit of the project: the scan front-end's support planes
+(:mod:`scan2cad_jrd.frontend.support`) and the floor of a photo reconstruction
+(:mod:`scan2cad_jrd.photos.gravity`) both use it.
 """
 from __future__ import annotations
 
@@ -18,6 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.geometry.resample import resample
 
 logger = logging.getLogger(__name__)
 
@@ -152,7 +157,7 @@ def ransac_plane(points: np.ndarray, config: PlaneSearchConfig, rng: np.random.G
         return None
     normals = normals[ok] / norm[ok, None]
     offsets = np.einsum("ij,ij->i", normals, a[ok])
-    ev = points if n <= config.eval_points else points[rng.choice(n, config.eval_points, replace=False)]
+    ev = resample(points, config.eval_points, rng, pad=False, sort=False)
     counts = np.concatenate([
         np.count_nonzero(np.abs(ev @ normals[s:s + 256].T - offsets[s:s + 256]) <= thr, axis=0)
         for s in range(0, len(normals), 256)
@@ -196,8 +201,7 @@ def extract_planes(points: np.ndarray, config: PlaneSearchConfig) -> List[Surfac
     one of the ``max_planes``.
     """
     rng = np.random.default_rng(config.seed)
-    n = len(points)
-    sub = points if n <= config.max_points else points[np.sort(rng.choice(n, config.max_points, replace=False))]
+    sub = resample(points, config.max_points, rng, pad=False)
     min_count = max(3, int(np.ceil(config.min_inlier_fraction * len(sub))))
     thr = config.distance_threshold
     remaining = np.ones(len(sub), bool)
