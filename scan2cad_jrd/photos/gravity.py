@@ -194,7 +194,7 @@ def find_floor_plane(points, up, camera_centres, config: GravityConfig = Gravity
         return None
     min_inliers = max(10, int(config.min_plane_fraction * len(pts)))
     cos_max = np.cos(np.deg2rad(config.max_floor_angle_deg))
-    search = PlaneSearchConfig(distance_threshold=thr, iterations=config.ransac_iterations, seed=config.seed)
+    search = PlaneSearchConfig(distance_threshold=thr, iterations=config.ransac_iterations)
     rng = np.random.default_rng(config.seed)
     remaining = np.arange(len(pts))
     best = None
