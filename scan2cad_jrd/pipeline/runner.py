@@ -8,15 +8,18 @@
     index.html               the static report (export/report.py)
     <item>/                  per item: stage folders, config.resolved.json, status.json, result.json
 
-One OUT folder is used by one run at a time (``OUT/.run.lock``; a lock left by a killed run on this
-host is taken over).
+One OUT folder is used by one run at a time (``OUT/.run.lock``, an ``fcntl`` lock held for the whole
+run; the file left by a killed run is taken over, since nobody holds its lock).
 """
 from __future__ import annotations
 
 import contextlib
+import fcntl
+import json
 import logging
 import os
 import socket
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, Iterator, List, Mapping, Optional, Sequence, Union
@@ -74,45 +77,59 @@ class BatchResult:
         return self.n_failed == 0
 
 
-def _pid_alive(pid: int) -> bool:
+def _owner_text(path: Path) -> str:
+    """``"<host> pid <pid>, started <time>"`` from a lock file, or a vaguer note when unreadable."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+        owner = json.loads(path.read_text(encoding="utf-8"))
+        started = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(float(owner["started"])))
+        return f"{owner['host']} pid {int(owner['pid'])}, started {started}"
+    except (OSError, ValueError, KeyError, TypeError):
+        return "owner not yet written"
 
 
 @contextlib.contextmanager
 def run_lock(out_dir: Path) -> Iterator[Path]:
-    """Hold ``OUT/.run.lock`` for the duration; InputError when another live run holds it."""
+    """Hold ``OUT/.run.lock`` for the duration; InputError when another run holds it.
+
+    The lock is an exclusive ``fcntl.flock`` on the file, held for the whole run, so two runs can
+    never both hold it, and the kernel releases it when its process dies (a lock file left by a
+    killed run is simply taken over: nobody holds it). The file records the owner (``pid``,
+    ``host``, ``started``) for the refusal message. It is removed, still locked, on release;
+    a process that locked a file removed meanwhile sees that the path no longer names it and
+    tries again.
+    """
     path = Path(out_dir) / LOCK_NAME
-    me = f"{socket.gethostname()} {os.getpid()}"
-    for _ in range(2):
+    while True:
         try:
-            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-        except FileExistsError:
-            try:
-                host, pid = path.read_text().split()
-                stale = host == socket.gethostname() and not _pid_alive(int(pid))
-            except (OSError, ValueError):
-                stale = True
-            if not stale:
-                raise InputError(f"another run ({host} pid {pid}) is writing to this folder; "
-                                 f"wait for it or delete {LOCK_NAME} if it is gone", out_dir) from None
-            logger.warning("taking over the lock of an interrupted run in %s", out_dir)
-            path.unlink(missing_ok=True)
-            continue
-        with os.fdopen(fd, "w") as f:
-            f.write(me)
-        break
-    else:  # pragma: no cover - two runs racing for a stale lock
-        raise InputError("could not take the run lock", path)
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as e:
+            raise InputError(f"cannot create the run lock {LOCK_NAME} ({e.strerror or e})", out_dir) from e
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise InputError(f"another run ({_owner_text(path)}) is writing to this folder; wait for it to "
+                             "finish or use another output folder", out_dir) from None
+        except OSError as e:
+            os.close(fd)
+            raise InputError(f"cannot lock {LOCK_NAME} ({e.strerror or e})", out_dir) from e
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(path))
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # locked a file the previous owner had already removed: take the new one
     try:
+        owner = json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": time.time()})
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, owner.encode("utf-8"), 0)
         yield path
     finally:
-        path.unlink(missing_ok=True)
+        try:
+            path.unlink(missing_ok=True)
+        finally:
+            os.close(fd)
 
 
 PipelineArg = Union[None, PathLike, Pipeline]

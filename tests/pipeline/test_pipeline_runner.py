@@ -14,7 +14,7 @@ from pipeline_test_stages import make_registry, make_scans, read_runlog, stage_o
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.pipeline.artifacts import read_cloud
 from scan2cad_jrd.pipeline.jobs import ItemStatus
-from scan2cad_jrd.pipeline.runner import LOCK_NAME, RunOptions, run_batch
+from scan2cad_jrd.pipeline.runner import LOCK_NAME, RunOptions, run_batch, run_lock
 
 QUIET = RunOptions(progress=False)
 
@@ -157,10 +157,11 @@ def test_live_lock_refuses_stale_lock_is_taken_over(tmp_path, runlog):
     out.mkdir()
     import socket
 
-    (out / LOCK_NAME).write_text(f"{socket.gethostname()} {os.getpid()}")
-    with pytest.raises(InputError, match="another run"):
-        _run(tmp_path / "scans", out, pipe)
-    (out / LOCK_NAME).write_text(f"{socket.gethostname()} 999999999")
+    with run_lock(out):  # a live run holds the folder
+        with pytest.raises(InputError, match="another run"):
+            _run(tmp_path / "scans", out, pipe)
+    # the file a killed run leaves behind: nobody holds its lock any more
+    (out / LOCK_NAME).write_text(json.dumps({"host": socket.gethostname(), "pid": 999999999, "started": 0}))
     assert _run(tmp_path / "scans", out, pipe).ok
 
 
