@@ -4,7 +4,9 @@
 
     pipeline.resolved.json   the pipelines (defaults filled in), resources and executor of the run
     run.log                  the log of the run (appended by every worker)
-    summary.json             one entry per item: ok / failed with stage, error type and message
+    summary.json             one entry per item: ok / failed with stage, error type and message;
+                             "skipped": every path input discovery did not use, with the reason
+    .scan2cad-output         marks OUT as an output folder (input discovery never enters it)
     index.html               the static report (export/report.py)
     <item>/                  per item: stage folders, config.resolved.json, status.json, result.json
 
@@ -28,14 +30,14 @@ from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.io.atomic import write_json_atomic
 from scan2cad_jrd.pipeline.config import Pipeline, default_pipeline_name, load_pipeline
 from scan2cad_jrd.pipeline.executors import Executor, SerialExecutor
-from scan2cad_jrd.pipeline.items import Item, discover_items
+from scan2cad_jrd.pipeline.items import Item, Skipped, discover
+from scan2cad_jrd.pipeline.outputs import PIPELINE_RESOLVED_NAME, mark_output_folder
 from scan2cad_jrd.pipeline.jobs import ItemJob, ItemStatus, attach_log_file, detach_log_file, failed_status, write_status
 from scan2cad_jrd.pipeline.registry import StageRegistry, default_registry
 
 logger = logging.getLogger(__name__)
 
 SUMMARY_NAME = "summary.json"
-PIPELINE_RESOLVED_NAME = "pipeline.resolved.json"
 LOCK_NAME = ".run.lock"
 
 
@@ -132,6 +134,16 @@ def run_lock(out_dir: Path) -> Iterator[Path]:
             os.close(fd)
 
 
+def _make_output_folder(out: Path) -> None:
+    """Create OUT (and its parents); InputError naming it when that is impossible."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except FileExistsError as e:
+        raise InputError(f"cannot create the output folder: {e.filename} exists and is not a folder", out) from e
+    except OSError as e:
+        raise InputError(f"cannot create the output folder ({e.strerror or e})", out) from e
+
+
 PipelineArg = Union[None, PathLike, Pipeline]
 
 
@@ -163,8 +175,9 @@ def _progress(enabled: bool, total: int):
                     transient=False)
 
 
-def summary_json(statuses: Sequence[ItemStatus], pipelines: Mapping[str, Pipeline]) -> dict:
-    """The content of ``OUT/summary.json``."""
+def summary_json(statuses: Sequence[ItemStatus], pipelines: Mapping[str, Pipeline],
+                 skipped: Sequence[Skipped] = ()) -> dict:
+    """The content of ``OUT/summary.json`` (``skipped``: the paths input discovery did not use)."""
     items = []
     for s in statuses:
         d = s.to_json()
@@ -175,7 +188,7 @@ def summary_json(statuses: Sequence[ItemStatus], pipelines: Mapping[str, Pipelin
     n_ok = sum(s.ok for s in statuses)
     return {"ok": n_ok == len(statuses), "n_items": len(statuses), "n_ok": n_ok,
             "n_failed": len(statuses) - n_ok, "pipelines": sorted({p.name for p in pipelines.values()}),
-            "items": items}
+            "items": items, "skipped": [sk.to_json() for sk in skipped]}
 
 
 def run_batch(inputs: Union[Sequence[PathLike], Sequence[Item]], out_dir: PathLike, *,
@@ -189,8 +202,14 @@ def run_batch(inputs: Union[Sequence[PathLike], Sequence[Item]], out_dir: PathLi
     Raises InputError for bad inputs or pipelines (before anything runs).
     """
     out = Path(out_dir)
-    items = list(inputs) if inputs and all(isinstance(i, Item) for i in inputs) else \
-        discover_items(inputs, exclude=[out])  # type: ignore[arg-type]
+    if out.exists() and not out.is_dir():
+        raise InputError("the output folder is an existing file; pass a folder (new or from an earlier run)", out)
+    skipped: List[Skipped] = []
+    if inputs and all(isinstance(i, Item) for i in inputs):
+        items = list(inputs)  # type: ignore[arg-type]
+    else:
+        found = discover(inputs, exclude=[out])  # type: ignore[arg-type]
+        items, skipped = found.items, found.skipped
     names = [i.name for i in items]
     if len(set(names)) != len(names):
         raise InputError(f"item names must be unique, got {names}")
@@ -201,8 +220,9 @@ def run_batch(inputs: Union[Sequence[PathLike], Sequence[Item]], out_dir: PathLi
     for name, p in resources.items():
         if p is not None and not p.exists():
             raise InputError(f"{name} file does not exist", p)
-    out.mkdir(parents=True, exist_ok=True)
+    _make_output_folder(out)
     with run_lock(out):
+        mark_output_folder(out, "batch")
         handler = attach_log_file(out)
         try:
             unique = {p.source: p for p in pipes.values()}
@@ -241,7 +261,7 @@ def run_batch(inputs: Union[Sequence[PathLike], Sequence[Item]], out_dir: PathLi
                 for i, st in zip(job_index, executor.run(jobs, on_result)):
                     statuses[i] = st
             ordered = [statuses[i] for i in range(len(items))]
-            summary_path = write_json_atomic(out / SUMMARY_NAME, summary_json(ordered, pipes))
+            summary_path = write_json_atomic(out / SUMMARY_NAME, summary_json(ordered, pipes, skipped))
             index_path = None
             if options.write_index:
                 from scan2cad_jrd.export.report import write_index

@@ -6,6 +6,7 @@ Layout of ``OUT/<item>/``::
     02_denoise/ ...
     .tmp-03_segment-<random>/          a stage being written (removed at the next start)
     config.resolved.json, status.json, result.json
+    .scan2cad-output                   marks the folder as an output (input discovery skips it)
 
 A stage writes into a temporary folder (:meth:`ItemWorkspace.begin`); when it returns, the folder is
 renamed to ``<NN>_<stage>`` and then ``stage.done.json`` is written (atomically, last). The marker
@@ -31,12 +32,12 @@ from typing import Any, Dict, Mapping, Optional, Tuple
 
 from scan2cad_jrd.errors import InputError, StageError
 from scan2cad_jrd.io.atomic import write_json_atomic
+from scan2cad_jrd.pipeline.outputs import STAGE_MARKER_NAME as MARKER_NAME, mark_output_folder
 from scan2cad_jrd.pipeline.resources import sha256_file
 from scan2cad_jrd.pipeline.stage import StageResult
 
 logger = logging.getLogger(__name__)
 
-MARKER_NAME = "stage.done.json"
 MARKER_FORMAT = "scan2cad-stage-done/1"
 TMP_PREFIX = ".tmp-"
 OLD_PREFIX = ".old-"
@@ -83,8 +84,10 @@ class ItemWorkspace:
 
     # -- set-up ---------------------------------------------------------------------------------
     def prepare(self) -> int:
-        """Create the folder and remove leftovers of an interrupted run; returns how many."""
+        """Create the folder (with its output marker) and remove leftovers of an interrupted run;
+        returns how many."""
         self.root.mkdir(parents=True, exist_ok=True)
+        mark_output_folder(self.root, "item")
         removed = 0
         for p in list(self.root.iterdir()):
             if p.name.startswith((TMP_PREFIX, OLD_PREFIX)):

@@ -2,12 +2,18 @@
 from __future__ import annotations
 
 import json
+import logging
+import os
 
 import numpy as np
 import pytest
+from pipeline_test_stages import make_registry, make_scans, write_pipeline
 
 from scan2cad_jrd.errors import InputError
-from scan2cad_jrd.pipeline.items import discover_items
+from scan2cad_jrd.pipeline.items import discover, discover_items
+from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
+
+QUIET = RunOptions(progress=False)
 
 
 def _touch(p, data=b"x"):
@@ -87,7 +93,6 @@ def test_output_folder_inside_input_is_skipped(tmp_path):
 
 @pytest.mark.parametrize("make, needle", [
     (lambda d: d / "missing.ply", "does not exist"),
-    (lambda d: _touch(d / "model.docx"), "not a scan file"),
     (lambda d: (d / "empty").mkdir() or d / "empty", "found no scans"),
     (lambda d: _touch(d / "empty_objects" / "readme.md").parent, "objects folder holds no point files"),
 ])
@@ -96,6 +101,73 @@ def test_bad_inputs_raise_input_error_naming_the_path(tmp_path, make, needle):
     with pytest.raises(InputError) as e:
         discover_items([path])
     assert needle in str(e.value) and e.value.path == str(path)
+
+
+def test_earlier_output_folder_inside_an_input_is_never_read_as_input(tmp_path, monkeypatch):
+    monkeypatch.delenv("S2C_TEST_RUNLOG", raising=False)
+    scans = tmp_path / "scans"
+    make_scans(scans, 2)
+    pipe = write_pipeline(tmp_path / "p.toml", ["copy", "stats"])
+    # a first run writes its output inside the input folder (stage folders full of .npz clouds)
+    assert run_batch([scans], scans / "run1", pipeline=pipe, registry=make_registry(), options=QUIET).ok
+    # a stage folder that looks like an objects folder, as the segment stage writes it
+    seg = scans / "run1" / "scan_00" / "04_segment"
+    seg.mkdir()
+    (seg / "objects.json").write_text(json.dumps({"objects": []}))
+    found = discover([scans])
+    assert sorted(i.name for i in found.items) == ["scan_00", "scan_01"]
+    assert any(s.path == scans / "run1" and "output folder of scan2cad" in s.reason for s in found.skipped)
+    # an output written before the marker existed is recognised by the pipeline's own files
+    (scans / "run1" / ".scan2cad-output").unlink()
+    for item in ("scan_00", "scan_01"):
+        (scans / "run1" / item / ".scan2cad-output").unlink()
+    assert sorted(i.name for i in discover_items([scans])) == ["scan_00", "scan_01"]
+    # a later run with another output folder sees only the two scans
+    res = run_batch([scans], tmp_path / "run2", pipeline=pipe, registry=make_registry(), options=QUIET)
+    assert res.ok and [s.item for s in res.statuses] == ["scan_00", "scan_01"]
+
+
+def test_skipped_paths_are_logged_and_listed_in_the_summary(tmp_path, caplog, monkeypatch):
+    monkeypatch.delenv("S2C_TEST_RUNLOG", raising=False)
+    root = tmp_path / "in"
+    make_scans(root, 1)
+    (root / "folder.ply").mkdir()  # a directory named like a scan file
+    _touch(root / "folder.ply" / "readme.md")
+    _touch(root / "notes.docx")
+    _touch(root / "chair.glb")
+    os.symlink("loop", root / "loop")  # a link to itself
+    sub = root / "sub"
+    sub.mkdir()
+    os.symlink("..", sub / "up")  # a link back to an ancestor
+    _touch(root / "empty_objects" / "readme.md")
+    pipe = write_pipeline(tmp_path / "p.toml", ["copy"])
+    with caplog.at_level(logging.INFO, logger="scan2cad_jrd.pipeline.items"):
+        res = run_batch([root], tmp_path / "out", pipeline=pipe, registry=make_registry(), options=QUIET)
+    assert res.ok and [s.item for s in res.statuses] == ["scan_00"]
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    reasons = {os.path.relpath(s["path"], root): s["reason"] for s in summary["skipped"]}
+    assert "unknown extension '.docx'" in reasons["notes.docx"]
+    assert "unknown extension '.glb'" in reasons["chair.glb"]
+    assert "named like a scan file" in reasons["folder.ply"]
+    assert "unknown extension '.md'" in reasons[os.path.join("folder.ply", "readme.md")]
+    assert "link loop" in reasons["loop"]
+    assert "link loop" in reasons[os.path.join("sub", "up")]
+    assert "no point files" in reasons["empty_objects"]
+    logged = caplog.text
+    for path in reasons:
+        assert f"skipped {root / path}: " in logged
+
+
+def test_explicit_input_of_unknown_type_fails_as_an_item_not_the_batch(tmp_path):
+    scan = tmp_path / "scan.npy"
+    np.save(scan, np.random.default_rng(0).normal(size=(50, 3)))
+    doc = _touch(tmp_path / "model.docx")
+    pipe = write_pipeline(tmp_path / "p.toml", ["read"])
+    res = run_batch([scan, doc], tmp_path / "out", pipeline=pipe, registry=make_registry(), options=QUIET)
+    by = {s.item: s for s in res.statuses}
+    assert by["scan"].ok and not by["model"].ok
+    assert by["model"].error["stage"] == "read" and by["model"].error["type"] == "InputError"
+    assert str(doc) in by["model"].error["message"] and "extension '.docx'" in by["model"].error["message"]
 
 
 def test_no_input_at_all():

@@ -51,7 +51,7 @@ def test_folder_without_marker_is_not_done_and_leftovers_are_removed(tmp_path):
     (tmp_path / "item" / ".status.json.tmp.abc.json").write_text("{")
     assert ws.read_marker("02_b") is None
     assert ws.prepare() == 3
-    assert sorted(p.name for p in (tmp_path / "item").rglob("*")) == ["02_b"]
+    assert sorted(p.name for p in (tmp_path / "item").rglob("*")) == [".scan2cad-output", "02_b"]
 
 
 def test_unreadable_marker_means_redo(tmp_path):
