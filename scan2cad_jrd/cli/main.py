@@ -1,7 +1,9 @@
 """`scan2cad` entry point. Each command group lives in its own module of this package and is
-registered here; library errors become one-line messages and exit codes.
+registered here; every error becomes a one-line message (:mod:`scan2cad_jrd.cli.errors`) and an
+exit code, never a traceback (``-v`` shows it; ``scan2cad run`` also appends it to ``OUT/run.log``).
 
-Exit codes: 0 success, 1 some items failed, 2 bad input / usage, 3 missing dependency, 4 stage error.
+Exit codes: 0 success, 1 some items failed, 2 bad input / usage / an OS error on a path, 3 missing
+dependency, 4 stage error, 5 unexpected error (a bug), 130 interrupted.
 """
 from __future__ import annotations
 
@@ -10,7 +12,9 @@ from typing import List, Optional
 
 import typer
 
-from scan2cad_jrd.errors import DependencyError, InputError, Scan2CADError, StageError
+from scan2cad_jrd.cli.errors import error_line, exit_code
+
+logger = logging.getLogger(__name__)
 
 app = typer.Typer(
     name="scan2cad",
@@ -53,8 +57,6 @@ def _register() -> None:
 
 _register()
 
-EXIT_CODES = ((InputError, 2), (DependencyError, 3), (StageError, 4), (Scan2CADError, 2))
-
 
 def _click_exceptions():
     """The click exception module typer uses (typer >= 0.29 vendors its own copy of click)."""
@@ -71,15 +73,16 @@ def main(argv: Optional[List[str]] = None) -> int:
     try:
         rc = app(args=argv, standalone_mode=False)
         return rc if isinstance(rc, int) else 0
-    except typer.Abort:
+    except (typer.Abort, KeyboardInterrupt):
         typer.secho("aborted", err=True)
         return 130
     except ce.ClickException as e:  # usage errors
         e.show()
         return 2
-    except Scan2CADError as e:
-        typer.secho(f"error: {e}", err=True, fg="red")
-        return next(c for t, c in EXIT_CODES if isinstance(e, t))
+    except Exception as e:  # the project's errors, OS errors, bugs: one line, never a traceback
+        logger.debug("the command failed", exc_info=True)  # shown with -v only
+        typer.secho(f"error: {error_line(e)}", err=True, fg="red")
+        return exit_code(e)
 
 
 if __name__ == "__main__":

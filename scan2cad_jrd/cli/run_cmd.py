@@ -6,18 +6,21 @@ from typing import List, Optional
 
 import typer
 
-from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.cli.errors import record_traceback
+from scan2cad_jrd.errors import InputError, Scan2CADError
 
 app = typer.Typer(no_args_is_help=True)
 
 
-def _executor(name: str, workers: int, scheduler: Optional[str]):
+def _executor(name: str, workers: int, scheduler: Optional[str], scheduler_timeout: float = 10.0):
     from scan2cad_jrd.pipeline.executors import DaskExecutor, LocalExecutor, SerialExecutor
 
     if workers < 1:
         raise InputError(f"--workers must be >= 1, got {workers}")
+    if not scheduler_timeout > 0:
+        raise InputError(f"--scheduler-timeout must be > 0 seconds, got {scheduler_timeout}")
     if name == "dask":
-        return DaskExecutor(scheduler_address=scheduler, workers=workers)
+        return DaskExecutor(scheduler_address=scheduler, workers=workers, connect_timeout=scheduler_timeout)
     if name != "local":
         raise InputError(f"--executor must be 'local' or 'dask', got {name!r}")
     if scheduler:
@@ -59,6 +62,8 @@ def run(
     workers: int = typer.Option(1, "--workers", "-j", help="Parallel worker processes."),
     executor: str = typer.Option("local", "--executor", help="local | dask"),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask scheduler address (default: a LocalCluster)."),
+    scheduler_timeout: float = typer.Option(10.0, "--scheduler-timeout",
+                                            help="Seconds to wait for the --scheduler to answer."),
     force: bool = typer.Option(False, "--force", help="Redo every stage, even finished ones."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars or table; print only where the report is."),
 ) -> None:
@@ -68,9 +73,15 @@ def run(
     """
     from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
 
-    ex = _executor(executor, workers, scheduler)
+    ex = _executor(executor, workers, scheduler, scheduler_timeout)
     options = RunOptions(force=force, progress=not quiet, resources={"database": db, "model": model})
-    result = run_batch(inputs, out, pipeline=pipeline, executor=ex, options=options)
+    try:
+        result = run_batch(inputs, out, pipeline=pipeline, executor=ex, options=options)
+    except Scan2CADError:
+        raise  # already one line naming the file
+    except Exception as e:  # an OS error or a bug: its traceback goes to OUT/run.log
+        record_traceback(out, e)
+        raise
     _print_summary(result, quiet)
     if not result.ok:
         raise typer.Exit(code=1)

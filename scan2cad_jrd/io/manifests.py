@@ -17,7 +17,7 @@ import logging
 import os
 import re
 from dataclasses import dataclass, field
-from pathlib import Path, PurePosixPath
+from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Dict, List, NamedTuple, Optional, Tuple
 
 from scan2cad_jrd.errors import InputError, PathLike
@@ -154,6 +154,15 @@ def _check_rel_path(path: str, manifest_path: Path) -> str:
     return pp.as_posix()
 
 
+def _check_pattern(pattern: str, where: Path) -> str:
+    """``pattern`` when it is a glob relative to the data folder; InputError naming ``where`` if not."""
+    pp = PurePosixPath(pattern)
+    if not pattern or pp.is_absolute() or PureWindowsPath(pattern).drive or ".." in pp.parts:
+        raise InputError(f"pattern {pattern!r} must be a glob relative to the data folder (e.g. '**/*'), "
+                         "without '..'", where)
+    return pattern
+
+
 def _text(doc: Dict, key: str, path: Path, required: bool = False) -> str:
     v = doc.get(key, None)
     if v is None:
@@ -193,9 +202,13 @@ def load_manifest(path: PathLike) -> Manifest:
     entries = []
     for i, f in enumerate(files):
         try:
-            entry = ManifestFile(_check_rel_path(str(f["path"]), p), int(f["size"]), str(f["sha256"]).lower())
+            raw_path, size, sha = str(f["path"]), int(f["size"]), str(f["sha256"]).lower()
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(f"files[{i}] needs 'path', integer 'size' and 'sha256' ({e})", p) from e
+        try:
+            entry = ManifestFile(_check_rel_path(raw_path, p), size, sha)
+        except InputError as e:
+            raise InputError(f"files[{i}]: {e.reason}", p) from None
         if entry.size < 0 or not _SHA_RE.match(entry.sha256):
             raise InputError(f"files[{i}] ({entry.path}): bad size or sha256", p)
         entries.append(entry)
@@ -208,7 +221,7 @@ def load_manifest(path: PathLike) -> Manifest:
         description=_text(doc, "description", p),
         license=_text(doc, "license", p),
         source=_text(doc, "source", p),
-        pattern=_text(doc, "pattern", p) or "**/*",
+        pattern=_check_pattern(_text(doc, "pattern", p) or "**/*", p),
     )
 
 
@@ -270,6 +283,7 @@ def build_manifest(
     r = Path(root)
     if not r.is_dir():
         raise InputError("manifest root is not a folder" if r.exists() else "manifest root does not exist", r)
+    _check_pattern(pattern, r)
     if not name:
         raise ValueError("a manifest needs a non-empty name")
     where = _infer_root(r, env, default) if subdir is None else ManifestRoot(env=env, default=default, subdir=subdir)

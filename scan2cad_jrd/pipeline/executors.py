@@ -241,13 +241,18 @@ class DaskExecutor(Executor):
     Jobs and results travel as plain data with file paths, so workers must see the same file
     system (shared disk). Each worker loads the model/database once (a worker plugin holding a
     ResourceCache). Needs ``dask[distributed]`` (DependencyError with the install hint otherwise).
+    ``connect_timeout`` : seconds to wait for ``scheduler_address`` to answer; an unreachable
+    scheduler is an InputError naming the address, raised before any item is submitted.
     """
 
     def __init__(self, scheduler_address: Optional[str] = None, workers: int = 2,
-                 threads: Optional[int] = None) -> None:
+                 threads: Optional[int] = None, connect_timeout: float = 10.0) -> None:
         _import_distributed()
         if not isinstance(workers, int) or workers < 1:
             raise InputError(f"workers must be a positive integer, got {workers!r}")
+        if not connect_timeout > 0:
+            raise InputError(f"connect_timeout must be > 0 seconds, got {connect_timeout!r}")
+        self.connect_timeout = float(connect_timeout)
         self.scheduler_address = scheduler_address
         self.workers = workers
         self.threads = threads_per_worker(workers) if threads is None else max(1, int(threads))
@@ -262,7 +267,12 @@ class DaskExecutor(Executor):
         distributed = _import_distributed()
         cluster = None
         if self.scheduler_address:
-            client = distributed.Client(self.scheduler_address)
+            try:
+                client = distributed.Client(self.scheduler_address, timeout=f"{self.connect_timeout}s")
+            except (OSError, TimeoutError) as e:
+                raise InputError(f"cannot reach the Dask scheduler at {self.scheduler_address} within "
+                                 f"{self.connect_timeout:g} s ({e}); check --scheduler and that the scheduler "
+                                 "is running, or leave --scheduler out to start a local cluster") from None
         else:
             cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                                dashboard_address=None, silence_logs=logging.WARNING)

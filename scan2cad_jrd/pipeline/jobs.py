@@ -20,7 +20,7 @@ from scan2cad_jrd.errors import InputError, StageError
 from scan2cad_jrd.io.atomic import atomic_path, write_json_atomic
 from scan2cad_jrd.pipeline.config import Pipeline, StageSpec
 from scan2cad_jrd.pipeline.items import Item
-from scan2cad_jrd.pipeline.outputs import ITEM_CONFIG_NAME
+from scan2cad_jrd.pipeline.outputs import ITEM_CONFIG_NAME, LOG_NAME
 from scan2cad_jrd.pipeline.resources import ResourceCache
 from scan2cad_jrd.pipeline.stage import Resources, StageInputs, StageResult
 from scan2cad_jrd.pipeline.workspace import Fingerprint, ItemWorkspace, stage_files
@@ -28,7 +28,6 @@ from scan2cad_jrd.pipeline.workspace import Fingerprint, ItemWorkspace, stage_fi
 logger = logging.getLogger(__name__)
 
 STATUS_NAME = "status.json"
-LOG_NAME = "run.log"
 PACKAGE_LOGGER = "scan2cad_jrd"
 LOG_FORMAT = "%(asctime)s %(process)d %(levelname)s %(name)s: %(message)s"
 # Guards the run.log handler's user count (a lock, not state: nothing else is kept at module level).

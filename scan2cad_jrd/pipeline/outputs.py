@@ -19,6 +19,7 @@ OUTPUT_MARKER_FORMAT = "scan2cad-output/1"
 PIPELINE_RESOLVED_NAME = "pipeline.resolved.json"
 ITEM_CONFIG_NAME = "config.resolved.json"
 STAGE_MARKER_NAME = "stage.done.json"
+LOG_NAME = "run.log"
 _OUTPUT_FILES = (OUTPUT_MARKER, PIPELINE_RESOLVED_NAME, ITEM_CONFIG_NAME, STAGE_MARKER_NAME)
 
 

@@ -137,6 +137,28 @@ def test_bad_manifests(tmp_path, doc, words):
     assert info.value.path == str(p)
 
 
+@pytest.mark.parametrize("path", ["../etc/passwd", "/etc/passwd", "a\\b"])
+def test_bad_file_path_message_says_only_what_is_wrong(tmp_path, path):
+    p = tmp_path / "bad.json"
+    p.write_text(json.dumps({"schema": SCHEMA, "name": "x", "files": [{"path": path, "size": 1, "sha256": "0" * 64}]}))
+    with pytest.raises(InputError) as info:
+        load_manifest(p)
+    assert info.value.reason == f"files[0]: file path {path!r} must be relative, POSIX, without '..'"
+
+
+@pytest.mark.parametrize("pattern", ["/data/**/*", "../**/*", "C:/data/*"])
+def test_non_relative_pattern_is_an_input_error(tmp_path, data_dir, pattern):
+    write_manifest(tmp_path / "m.json", data_dir, "demo")
+    doc = json.loads((tmp_path / "m.json").read_text())
+    doc["pattern"] = pattern
+    (tmp_path / "m.json").write_text(json.dumps(doc))
+    with pytest.raises(InputError, match="must be a glob relative to the data folder") as info:
+        verify_manifest(tmp_path / "m.json")
+    assert info.value.path == str(tmp_path / "m.json")
+    with pytest.raises(InputError, match="must be a glob relative"):
+        write_manifest(tmp_path / "n.json", data_dir, "n", pattern=pattern)
+
+
 def test_bad_json_and_missing_root(tmp_path, data_dir):
     (tmp_path / "x.json").write_text("{not json")
     with pytest.raises(InputError, match="not valid JSON"):

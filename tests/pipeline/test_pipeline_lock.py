@@ -12,7 +12,7 @@ import pytest
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.pipeline.runner import LOCK_NAME, run_lock
 
-TRIALS = 200
+TRIALS = 500
 
 
 def _racer(out, barrier, inside, overlaps, entered, trials):
