@@ -29,7 +29,9 @@ def demo(
     from rich.table import Table
 
     from scan2cad_jrd.demo import DemoConfig, run_demo
+    from scan2cad_jrd.pipeline.preflight import check_resources
 
+    check_resources(database=db, model=model)  # before the room is generated
     res = run_demo(out, DemoConfig(seed=seed, n_objects=n_objects, workers=workers, progress=progress),
                    model=model, database=db)
     ev = res.evaluation

@@ -71,8 +71,10 @@ def run(
 
     Exit code 1 when any item failed (each failure is in OUT/<item>/status.json).
     """
+    from scan2cad_jrd.pipeline.preflight import check_resources
     from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
 
+    check_resources(database=db, model=model)  # a bad --db/--model fails here, before any item runs
     ex = _executor(executor, workers, scheduler, scheduler_timeout)
     options = RunOptions(force=force, progress=not quiet, resources={"database": db, "model": model})
     try:

@@ -146,3 +146,14 @@ def test_unexpected_os_error_names_the_path_and_the_operation(tmp_path, capsys, 
     assert main(_args(tmp_path, out)) == 2
     line = _one_line_error(capsys)
     assert "No space left on device" in line and str(out / "index.html") in line and "full" in line
+
+
+@pytest.mark.parametrize("flag, needle", [("--model", "scan2cad train"), ("--db", "scan2cad db build")])
+def test_bad_model_or_database_is_found_before_any_item_runs(tmp_path, capsys, test_stages, flag, needle):
+    bad = tmp_path / "bad.bin"
+    bad.write_bytes(b"\x00garbage" * 100)
+    out = tmp_path / "out"
+    assert main(_args(tmp_path, out) + [flag, str(bad)]) == 2
+    line = _one_line_error(capsys)
+    assert str(bad) in line and flag in line and needle in line
+    assert not (out / "scan_00").exists()  # no item ran

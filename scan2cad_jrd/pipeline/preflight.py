@@ -1,0 +1,52 @@
+"""The user's model and database files, opened and checked once before a batch runs any item.
+
+Without this a bad ``--model`` or ``--db`` is found only by the first model stage, after the
+front-end has run, and once per item. :func:`check_resources` opens the given files (the database
+with :func:`~scan2cad_jrd.pipeline.resources.open_source_database`, the model with
+:func:`~scan2cad_jrd.pipeline.stages.model_fit.load_model`) and, when either was given, checks
+that the database holds the model's sources with the same part counts. Built-in defaults that
+were not overridden are trusted (they ship with the package and are tested with it).
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Optional
+
+from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.models.default import default_model_path
+from scan2cad_jrd.models.joint_model import model_source_indices
+from scan2cad_jrd.pipeline.resources import open_source_database
+from scan2cad_jrd.pipeline.stages.model_fit import load_model
+
+logger = logging.getLogger(__name__)
+
+DB_HINT = "pass a database written by `scan2cad db build`, or leave --db out to use the built-in one"
+MODEL_HINT = "pass a checkpoint written by `scan2cad train`, or leave --model out to use the bundled model"
+
+
+def check_resources(database: Optional[Path] = None, model: Optional[Path] = None) -> None:
+    """Open ``database`` and ``model`` (None: the built-in default, not checked alone) and check
+    that they fit each other; InputError naming the file, what is wrong and what to do."""
+    if database is None and model is None:
+        return
+    db = None
+    if database is not None:
+        try:
+            db = open_source_database(Path(database))
+        except InputError as e:
+            raise InputError(f"--db is not a usable source database: {e.reason}; {DB_HINT}", e.path or database) from e
+    if model is not None:
+        try:
+            load_model(Path(model))
+        except InputError as e:
+            raise InputError(f"--model is not a usable model: {e.reason}; {MODEL_HINT}", e.path or model) from e
+    model_path = Path(model) if model is not None else default_model_path()
+    db = open_source_database(None) if db is None else db
+    try:
+        model_source_indices(model_path, db)
+    except InputError as e:
+        which = f"--db {database}" if database is not None else "the built-in database"
+        raise InputError(f"the model does not fit {which}: {e.reason} (pass the database the model was "
+                         "trained with as --db)", model_path) from e
+    logger.info("checked %s and %s", model_path, getattr(db, "path", "the built-in database"))
