@@ -259,7 +259,10 @@ def evaluate_item(item_dir: PathLike, truth: Sequence[TruthObject],
 
     item_dir = Path(item_dir)
     result_path = item_dir / "result.json"
-    objects = json.loads(result_path.read_text(encoding="utf-8")).get("objects", []) if result_path.is_file() else []
+    result = json.loads(result_path.read_text(encoding="utf-8")) if result_path.is_file() else {}
+    objects = result.get("objects", [])
+    # the meshes are exported in metres; the truth and the object points are in the scan's frame
+    input_from_export = np.linalg.inv(np.asarray(result.get("export_from_input", np.eye(4)), np.float64))
     evals = [ObjectEvaluation(t.instance, t.category, False, t.n_scan_points >= config.min_visible) for t in truth]
     if not truth:
         return ItemEvaluation(evals, len(objects))
@@ -281,6 +284,7 @@ def evaluate_item(item_dir: PathLike, truth: Sequence[TruthObject],
         norm = fit_normalization(truth[k].points)
         truth_n = _subsample(norm.apply(truth[k].points), config.n_samples, config.seed)
         v, f = read_mesh(item_dir / obj["files"]["ply"])
+        v = v @ input_from_export[:3, :3].T + input_from_export[:3, 3]
         mesh_n = norm.apply(sample_mesh_surface(v, f, config.n_samples, config.seed))
         scan_n = norm.apply(pts)
         evals[k] = ObjectEvaluation(

@@ -56,9 +56,13 @@ class UnitsResult:
 
     scale : factor applied to the points to get metres (1.0 when nothing was changed).
     suggested_scale : the factor the detector suggests (equals ``scale`` when it was applied).
-    detected_unit : the unit the extent suggests ("m", "cm", "mm") or None when no unit fits.
+    detected_unit : the unit the extent suggests ("m", "cm", "mm") or None when no unit fits (or
+        the scan has fewer than 2 points).
     diagonal : bounding-box diagonal of the input, in input units.
     warnings : human-readable notes.
+    input_unit : the unit the input was taken to be in ("m", "cm", "mm"; ``scale`` is its factor).
+    decided_by : how: "config" (forced by UnitsConfig.units), "file" (declared by the cloud),
+        "detected" (from the extent) or "assumed" (metres, nothing better known).
     """
 
     scale: float
@@ -66,6 +70,14 @@ class UnitsResult:
     detected_unit: Optional[str]
     diagonal: float
     warnings: List[str]
+    input_unit: str = "m"
+    decided_by: str = "assumed"
+
+    def to_json(self) -> dict:
+        """The record of the decision (``frame.json``, ``result.json``)."""
+        return {"input_unit": self.input_unit, "decided_by": self.decided_by, "detected_unit": self.detected_unit,
+                "scale_to_metres": self.scale, "suggested_scale": self.suggested_scale,
+                "input_diagonal": self.diagonal}
 
     @property
     def metric_from_input(self) -> np.ndarray:
@@ -103,19 +115,20 @@ def resolve_units(cloud: PointCloud, config: UnitsConfig = UnitsConfig()) -> Uni
     """
     warnings: List[str] = []
     diag = float(np.linalg.norm(np.ptp(cloud.points, axis=0))) if len(cloud) else 0.0
+    detected = detect_unit(diag, config) if len(cloud) >= 2 else None
     if config.units != "auto":
         scale = UNIT_TO_METRES[config.units]
-        return UnitsResult(scale, scale, config.units, diag, warnings)
+        return UnitsResult(scale, scale, detected, diag, warnings, config.units, "config")
     if cloud.units != "m":
         if cloud.units not in UNIT_TO_METRES:
             raise InputError(f"unknown point-cloud units {cloud.units!r} (expected m, cm or mm)", cloud.source_file)
         scale = UNIT_TO_METRES[cloud.units]
-        return UnitsResult(scale, scale, cloud.units, diag, warnings)
+        return UnitsResult(scale, scale, detected, diag, warnings, cloud.units, "file")
     if len(cloud) < 2:
         return UnitsResult(1.0, 1.0, None, diag, warnings)
-    unit = detect_unit(diag, config)
+    unit = detected
     if unit == "m":
-        return UnitsResult(1.0, 1.0, "m", diag, warnings)
+        return UnitsResult(1.0, 1.0, "m", diag, warnings, "m", "detected")
     if unit is None:
         msg = (
             f"scan extent (bounding-box diagonal {diag:.4g}) is implausible in metres and in cm/mm; "
@@ -131,13 +144,13 @@ def resolve_units(cloud: PointCloud, config: UnitsConfig = UnitsConfig()) -> Uni
     )
     if config.apply_suggested:
         msg += ": rescaled to metres"
-        scale = suggested
+        scale, taken, how = suggested, unit, "detected"
     else:
         msg += ": not rescaled (set units explicitly)"
-        scale = 1.0
+        scale, taken, how = 1.0, "m", "assumed"
     warnings.append(msg)
     logger.warning(msg)
-    return UnitsResult(scale, suggested, unit, diag, warnings)
+    return UnitsResult(scale, suggested, unit, diag, warnings, taken, how)
 
 
 def to_metres(cloud: PointCloud, result: UnitsResult) -> PointCloud:

@@ -53,3 +53,20 @@ def test_bad_units_config():
     cloud.units = "furlong"
     with pytest.raises(InputError, match="furlong"):
         resolve_units(cloud)
+
+
+@pytest.mark.parametrize("scale, config, file_units, want", [
+    (1.0, UnitsConfig(), "m", ("m", "detected", "m", 1.0)),
+    (1000.0, UnitsConfig(), "m", ("mm", "detected", "mm", 0.001)),
+    (1000.0, UnitsConfig(apply_suggested=False), "m", ("m", "assumed", "mm", 1.0)),
+    (1000.0, UnitsConfig(units="mm"), "m", ("mm", "config", "mm", 0.001)),
+    (100.0, UnitsConfig(), "cm", ("cm", "file", "cm", 0.01)),
+    (1e9, UnitsConfig(), "m", ("m", "assumed", None, 1.0)),
+])
+def test_the_decision_is_recorded(scale, config, file_units, want):
+    cloud = _room(scale)
+    cloud.units = file_units
+    res = resolve_units(cloud, config)
+    assert (res.input_unit, res.decided_by, res.detected_unit, res.scale) == want
+    doc = res.to_json()
+    assert doc["input_unit"] == want[0] and doc["scale_to_metres"] == want[3] and doc["detected_unit"] == want[2]

@@ -3,21 +3,33 @@
 Reads the latest upstream ``results`` (refine > pose > retrieve_deform) and the source database;
 writes per object ``objects/<NN>_<source>/parts.glb, mesh.ply, mesh.obj, object.json``, the
 scan's ``scene.glb`` and ``result.json`` (published to ``OUT/<item>/result.json``).
+
+Units: everything exported is in **metres** — the meshes, the poses (``world_from_object``) and the
+fit figures, whose thresholds (``fscore_thresholds``) are metres too — in the scan's own frame
+scaled to metres (``export_from_input``, the unit scale the denoise stage found; identity for a
+metric scan). ``result.json`` says so: ``units`` ("m"), ``input_units`` (the unit the scan was
+taken to be in), ``units_decided_by`` ("config", "file", "detected" or "assumed"),
+``detected_units`` (what the extent suggests) and ``scale_to_metres``. The per-object point files
+the records name stay in the input's units. A cloud of unknown scale (e.g. photos reconstructed
+without a known scale, units "sfm") is exported in its own units, and ``units`` says which.
 """
 from __future__ import annotations
 
+import dataclasses
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, ClassVar, Optional, Tuple
+from typing import Any, Callable, ClassVar, Dict, Optional, Tuple
 
 import numpy as np
 
 from scan2cad_jrd.errors import StageError
+from scan2cad_jrd.frontend.units import UNIT_TO_METRES
 from scan2cad_jrd.io.atomic import write_json_atomic
 from scan2cad_jrd.pipeline.artifacts import read_results
 from scan2cad_jrd.pipeline.resources import open_source_database
 from scan2cad_jrd.pipeline.stage import Stage, StageInputs, StageResult
+from scan2cad_jrd.pipeline.stages.frontend import latest_frame, latest_units
 
 _SAFE = re.compile(r"[^A-Za-z0-9._-]+")
 
@@ -25,7 +37,8 @@ _SAFE = re.compile(r"[^A-Za-z0-9._-]+")
 @dataclass(frozen=True)
 class ExportConfig:
     """fit_samples : mesh samples for the fit figures; fscore_thresholds : F-score distances in
-    scan units; seed : sampling seed; scene : also write the scan's scene.glb."""
+    metres (in the scan's units when its scale is unknown); seed : sampling seed; scene : also
+    write the scan's scene.glb."""
 
     fit_samples: int = 20000
     fscore_thresholds: Tuple[float, ...] = (0.02, 0.05)
@@ -35,6 +48,32 @@ class ExportConfig:
     def __post_init__(self) -> None:
         if self.fit_samples < 1 or not self.fscore_thresholds or any(t <= 0 for t in self.fscore_thresholds):
             raise ValueError("fit_samples must be >= 1 and fscore_thresholds positive")
+
+
+def export_units(inputs: StageInputs, cloud_units: str) -> Tuple[np.ndarray, Dict[str, Any]]:
+    """``(export_from_input (4, 4), units record)``: how the scan's frame maps to the exported one
+    (metres) and what ``result.json`` says about it (see the module docstring).
+
+    The scale is the denoise stage's decision when one ran, else the cloud's declared units.
+    """
+    decided = latest_units(inputs)
+    if decided is not None:
+        metric = np.asarray(latest_frame(inputs).metric_from_input, np.float64)
+        record = {"units": "m", "input_units": decided.get("input_unit"),
+                  "units_decided_by": decided.get("decided_by"), "detected_units": decided.get("detected_unit"),
+                  "scale_to_metres": float(decided.get("scale_to_metres", metric[0, 0]))}
+    elif cloud_units in UNIT_TO_METRES:
+        scale = UNIT_TO_METRES[cloud_units]
+        metric = np.diag([scale, scale, scale, 1.0])
+        record = {"units": "m", "input_units": cloud_units,
+                  "units_decided_by": "file" if cloud_units != "m" else "assumed", "detected_units": None,
+                  "scale_to_metres": scale}
+    else:  # a cloud of unknown scale: exported as it is, and labelled so
+        metric = np.eye(4)
+        record = {"units": cloud_units, "input_units": cloud_units, "units_decided_by": "file",
+                  "detected_units": None, "scale_to_metres": None}
+    record["export_from_input"] = metric.tolist()
+    return metric, record
 
 
 def object_folder_name(instance: int, source_id: str) -> str:
@@ -50,7 +89,7 @@ class ExportStage(Stage):
     """
 
     name = "export"
-    version = 1
+    version = 2
     Config = ExportConfig
     resources = ("database",)
     publishes = {"result": "result.json"}
@@ -69,15 +108,16 @@ class ExportStage(Stage):
         db = inputs.resources.load("database", type(self).database_loader)
         records, scene_objects = [], []
         outputs = {}
-        for e in entries:
-            res = e.result
-            res.instance_id = e.instance
+        clouds = [e.read_points(inputs.item_dir) for e in entries]
+        metric, units = export_units(inputs, clouds[0].units)
+        for e, cloud in zip(entries, clouds):
+            res = dataclasses.replace(e.result, instance_id=e.instance,
+                                      world_from_object=metric @ e.result.world_from_object)
             source = db.get(res.source_id)
             folder = workspace.dir / "objects" / object_folder_name(e.instance, res.source_id)
             meshes = export_object_meshes(folder, source, res.part_parameters, res.world_from_object)
-            cloud = e.read_points(inputs.item_dir)
-            units = cloud.units
-            fit = fit_figures(cloud.points, meshes.mesh.vertices, meshes.mesh.faces, fit_config)
+            scan = cloud.points @ metric[:3, :3].T + metric[:3, 3]
+            fit = fit_figures(scan, meshes.mesh.vertices, meshes.mesh.faces, fit_config)
             files = {"glb": workspace.final_relpath(meshes.glb), "ply": workspace.final_relpath(meshes.ply),
                      "obj": workspace.final_relpath(meshes.obj), "points": e.points}
             rec = object_record(res, part_names=source.part_names, files=files, fit=fit)
@@ -91,12 +131,13 @@ class ExportStage(Stage):
             outputs["scene"] = scene
             scene_rel = workspace.final_relpath(scene)
         result = write_json_atomic(workspace.dir / "result.json",
-                                   item_result(inputs.item.name, records, scene=scene_rel, units=units,
-                                               extra={"results_from": from_stage}))
+                                   item_result(inputs.item.name, records, scene=scene_rel, units=units["units"],
+                                               extra={"results_from": from_stage,
+                                                      **{k: v for k, v in units.items() if k != "units"}}))
         outputs["result"] = result
         chamfers = [r["fit"]["chamfer_scan_to_mesh"] for r in records]
-        summary = {"n_objects": len(records), "results_from": from_stage,
-                   "mean_chamfer_scan_to_mesh": float(np.mean(chamfers)),
+        summary = {"n_objects": len(records), "results_from": from_stage, "units": units["units"],
+                   "input_units": units["input_units"], "mean_chamfer_scan_to_mesh": float(np.mean(chamfers)),
                    "sources": [r["source_id"] for r in records]}
         return StageResult(outputs=outputs, summary=summary)
 

@@ -4,7 +4,9 @@ Every cloud these stages write stays in the *input* frame and units (a subset of
 points), so the exported CAD models overlay the user's scan. What the stages learn about the frame
 travels in a ``frame`` artifact (``frame.json``, the latest one wins):
 
-* ``metric_from_input`` (4, 4): the unit scale (mm/cm → m) found by ``denoise`` (identity in metres);
+* ``metric_from_input`` (4, 4): the unit scale (mm/cm → m) found by ``denoise`` (identity in metres),
+  with the decision itself under ``units`` (input unit, how it was decided, the detected unit,
+  the scale; :func:`latest_units`); the export stage writes everything in metres with it;
 * ``gravity_from_input`` (4, 4): input → gravity frame (Z up, metres, floor at Z = 0) found by
   ``support``; absent before it (and in pipelines without it: then the input's Z is taken as up).
 
@@ -41,6 +43,7 @@ from scan2cad_jrd.structures._checks import as_array
 
 FRAME_FORMAT = "scan2cad-frame/1"
 FRAME_FILE = "frame.json"
+UNITS_KEY = "units"
 SCAN_KINDS = frozenset({"scan", "photos"})
 
 
@@ -89,6 +92,22 @@ def latest_frame(inputs: StageInputs) -> ScanFrame:
     if not any("frame" in r.outputs for r in inputs.upstream.values()):
         return IDENTITY_FRAME
     return read_frame(inputs.latest("frame")[1])
+
+
+def latest_units(inputs: StageInputs) -> Optional[Dict[str, Any]]:
+    """The unit decision of the most recent upstream ``frame`` that records one (the denoise
+    stage's :meth:`~scan2cad_jrd.frontend.units.UnitsResult.to_json`), or None when none does."""
+    for name in reversed(list(inputs.upstream)):
+        path = inputs.upstream[name].outputs.get("frame")
+        if path is None:
+            continue
+        try:
+            doc = json.loads(Path(path).read_text(encoding="utf-8"))
+        except (OSError, ValueError) as e:
+            raise InputError(f"not a scan frame file ({e})", path) from e
+        if isinstance(doc, dict) and isinstance(doc.get(UNITS_KEY), dict):
+            return dict(doc[UNITS_KEY])
+    return None
 
 
 def _apply(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -140,7 +159,7 @@ class DenoiseStage(Stage):
     """Units, voxel downsampling and outlier removal (see the module docstring)."""
 
     name = "denoise"
-    version = 1
+    version = 2
     Config = DenoiseStageConfig
     kinds = SCAN_KINDS
 
@@ -158,12 +177,10 @@ class DenoiseStage(Stage):
             raise StageError(self.name, f"denoising left {len(res.kept_index)} of {len(cloud)} points "
                              f"(need at least {config.min_points}); counts {res.counts}", item=inputs.item.name)
         out = write_cloud(workspace.dir / "cloud.npz", cloud.select(res.kept_index))
-        fr = write_frame(workspace.dir / FRAME_FILE, frame,
-                         {"units": {"scale": units.scale, "detected": units.detected_unit,
-                                    "suggested_scale": units.suggested_scale, "input_diagonal": units.diagonal}})
+        fr = write_frame(workspace.dir / FRAME_FILE, frame, {UNITS_KEY: units.to_json()})
         warnings = [*units.warnings, *res.warnings]
         summary = {"counts": dict(res.counts), "voxel_size": res.voxel_size, "units_scale": units.scale,
-                   "detected_unit": units.detected_unit, "warnings": warnings}
+                   "input_unit": units.input_unit, "detected_unit": units.detected_unit, "warnings": warnings}
         return StageResult(outputs={"cloud": out, "frame": fr}, summary=summary)
 
 
