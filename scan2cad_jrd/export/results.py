@@ -117,10 +117,16 @@ def fit_figures(scan_points: np.ndarray, vertices: np.ndarray, faces: np.ndarray
     """Fit of a mesh to the scan points of its object (see the module docstring for definitions).
 
     scan_points : (N, 3) float, N >= 1; vertices (V, 3), faces (F, 3): the exported mesh, same frame.
+    The figures do not depend on where the scan lies (they are computed relative to its centre).
     """
     scan = as_array("scan_points", scan_points, np.float64, (None, 3))
     if len(scan) == 0:
         raise ValueError("scan_points must not be empty (shape (0, 3))")
+    # the distance queries run in float32: work relative to the scan, so that coordinates far
+    # from the origin (UTM-sized) keep their precision
+    origin = (scan.min(axis=0) + scan.max(axis=0)) / 2
+    scan = scan - origin
+    vertices = as_array("vertices", vertices, np.float64, (None, 3)) - origin
     samples = sample_mesh_surface(vertices, faces, config.n_samples, config.seed)
     d_scan = point_mesh_distance(scan, vertices, faces)
     d_mesh, _ = cKDTree(scan).query(samples, k=1)

@@ -84,13 +84,17 @@ def _grid(points: np.ndarray, voxel_size: float) -> Tuple[np.ndarray, np.ndarray
     """Origin (3,) and integer dimensions (3,) of the voxel grid over ``points``; checks key range."""
     lo = points.min(axis=0)
     hi = points.max(axis=0)
-    dims = np.floor((hi - lo) / voxel_size).astype(np.int64) + 1
-    if float(dims[0]) * float(dims[1]) * float(dims[2]) >= _MAX_KEY:
+    with np.errstate(over="ignore", invalid="ignore"):
+        span = hi - lo
+        cells = np.floor(span / voxel_size) + 1.0  # float64 first: huge spans must not wrap around
+        n_cells = float(np.prod(cells))
+    if not (np.all(np.isfinite(cells)) and n_cells < _MAX_KEY):
         raise InputError(
-            f"voxel size {voxel_size:g} is too small for a scan spanning {hi - lo} (grid {dims.tolist()}); "
-            "use a larger voxel_size or check the units"
+            f"voxel size {voxel_size:g} is too small for a scan spanning {span.tolist()} "
+            f"(grid of {n_cells:.3g} cells, at most {float(_MAX_KEY):.3g}); use a larger voxel_size or check "
+            "the units (coordinates this large are not a scan in metres)"
         )
-    return lo, dims
+    return lo, cells.astype(np.int64)
 
 
 def _keys(points: np.ndarray, lo: np.ndarray, dims: np.ndarray, voxel_size: float) -> np.ndarray:

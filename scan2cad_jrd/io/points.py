@@ -3,7 +3,8 @@
 Readers: PLY and PCD through Open3D's tensor API (organised, NaN-holed and binary_compressed PCD
 included; custom integer PLY vertex properties such as ``instance`` or ``label`` are kept as
 per-point attributes), XYZ/TXT/CSV, NPY and NPZ through NumPy, LAS/LAZ through laspy when it is
-installed. Non-finite points are dropped (the count is logged). :func:`read_scan` also accepts a
+installed. Non-finite points are dropped (the count is logged as a warning); float32 files with
+coordinates beyond 1e5 (UTM-sized) get a precision warning. :func:`read_scan` also accepts a
 mesh file as a scan. Writers (PLY, NPZ, XYZ) are atomic and round-trip colours, normals and
 integer attributes.
 """
@@ -30,6 +31,8 @@ TEXT_SUFFIXES = frozenset({".xyz", ".txt", ".csv"})
 POINT_SUFFIXES = frozenset({".ply", ".pcd", ".npy", ".npz", ".las", ".laz"} | TEXT_SUFFIXES)
 SCAN_SUFFIXES = POINT_SUFFIXES | MESH_SUFFIXES
 WRITE_SUFFIXES = frozenset({".ply", ".npz", ".xyz"})
+#: Coordinates (file units) beyond which float32 storage is coarser than 1e-3 units: warned about.
+FLOAT32_WARN_MAGNITUDE = 1e5
 
 # Names that carry the standard fields in PLY / NPZ / text files; attributes may not reuse them.
 _RESERVED = frozenset({"x", "y", "z", "nx", "ny", "nz", "red", "green", "blue", "alpha", "r", "g", "b",
@@ -48,6 +51,20 @@ def _check_args(min_points: int, units_scale: float) -> Tuple[int, float]:
     if not (np.isfinite(s) and s > 0):
         raise ValueError(f"units_scale must be a positive finite number, got {units_scale!r}")
     return int(min_points), s
+
+
+def _warn_float32_precision(path: Path, points: np.ndarray) -> Optional[float]:
+    """Log a warning when float32 coordinates are so large (> FLOAT32_WARN_MAGNITUDE, e.g. UTM
+    eastings/northings in metres) that their spacing is coarser than a millimetre; returns that
+    spacing (file units) or None when there is nothing to warn about."""
+    magnitude = float(np.abs(points).max(initial=0.0))
+    if magnitude <= FLOAT32_WARN_MAGNITUDE:
+        return None
+    spacing = float(np.spacing(np.float32(magnitude)))
+    log.warning("%s: float32 coordinates as large as %.4g can only be stored %.3g apart (file units): the "
+                "scan's detail below that is lost; store it as float64 or shifted near the origin", path,
+                magnitude, spacing)
+    return spacing
 
 
 def _colors01(c: np.ndarray, path: Path) -> np.ndarray:
@@ -77,12 +94,13 @@ def _finish(
     units_scale: float,
 ) -> PointCloud:
     """Drop non-finite points, enforce ``min_points``, scale, and build the PointCloud."""
+    stored = np.asarray(points).dtype
     points = np.asarray(points, np.float64)
     n_total = len(points)
     keep = np.all(np.isfinite(points), axis=1)
     n_bad = int(n_total - keep.sum())
     if n_bad:
-        log.info("%s: dropped %d of %d points with NaN/inf coordinates", path, n_bad, n_total)
+        log.warning("%s: dropped %d of %d points with NaN/inf coordinates", path, n_bad, n_total)
     if not keep.any():
         raise InputError(f"no finite points: all {n_total} points have NaN/inf coordinates", path)
     n = int(keep.sum())
@@ -96,6 +114,8 @@ def _finish(
     if colors is not None:
         colors = _colors01(np.asarray(colors)[keep], path)
     attrs = {k: np.asarray(v)[keep].astype(np.int64) for k, v in (attributes or {}).items()}
+    if stored == np.float32:
+        _warn_float32_precision(path, points[keep])
     return PointCloud(points=points[keep] * units_scale, normals=normals, colors=colors, attributes=attrs, source_file=str(path))
 
 
@@ -128,7 +148,7 @@ def _read_open3d(path: Path) -> Tuple[np.ndarray, Optional[np.ndarray], Optional
         raise InputError(
             f"corrupt or truncated {suffix[1:].upper()}: the header declares {expected} points, {got} could be read", path
         )
-    pts = pc.point["positions"].numpy().astype(np.float64)
+    pts = pc.point["positions"].numpy()  # the stored dtype: _finish warns about float32 precision
     normals = pc.point["normals"].numpy() if "normals" in fields else None
     colors = pc.point["colors"].numpy() if "colors" in fields else None
     attrs: Dict[str, np.ndarray] = {}

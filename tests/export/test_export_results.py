@@ -81,6 +81,20 @@ def test_fit_of_offset_points_has_known_recall_and_chamfer():
     assert fit["fscore@0.02"] == 0.0
 
 
+def test_fit_figures_do_not_depend_on_where_the_scan_lies():
+    """UTM-sized coordinates (5e6 m): the figures are those at the origin (the float32 distance
+    queries run on coordinates relative to the scan, not on the huge absolute ones)."""
+    v, f = _unit_box()
+    rng = np.random.default_rng(3)
+    scan = np.column_stack([rng.uniform(-0.4, 0.4, size=(500, 2)), np.full(500, 0.5 + 0.03)])
+    near = fit_figures(scan, v, f, FitConfig(n_samples=5000, seed=0))
+    shift = np.array([5.0e5, 5.0e6, 3.0e6])
+    far = fit_figures(scan + shift, v + shift, f, FitConfig(n_samples=5000, seed=0))
+    assert far["chamfer_scan_to_mesh"] == pytest.approx(near["chamfer_scan_to_mesh"], rel=1e-3)
+    for key in [k for k in near if "@" in k]:
+        assert far[key] == pytest.approx(near[key], abs=2e-3), key
+
+
 def _box_distance(p, half=0.5):
     """Exact distance of points to the surface of the axis-aligned cube [-half, half]^3."""
     q = np.abs(p) - half

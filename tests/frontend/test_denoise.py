@@ -114,3 +114,24 @@ def test_empty_and_bad_config():
         denoise(np.zeros((3, 3)))
     with pytest.raises(ValueError, match=r"\(N, 3\)"):
         voxel_representatives(np.zeros((3, 2)), 0.1)
+
+
+@pytest.mark.parametrize("make", [
+    lambda rng: rng.random((5000, 3)) * 1e30,  # the whole scan at an absurd scale
+    lambda rng: np.r_[rng.random((4999, 3)), [[1e30, -1e30, 1e30]]],  # one wild point
+    lambda rng: np.r_[rng.random((4999, 3)), [[1.7e308, 0.0, -1.7e308]]],  # the span overflows float64
+])
+def test_absurd_coordinates_are_a_units_error_not_an_overflow(make):
+    cloud = PointCloud(make(np.random.default_rng(0)))
+    with np.errstate(all="raise"):  # no silent int64 wrap-around or overflow on the way
+        with pytest.raises(InputError, match="check the units"):
+            denoise(cloud, DenoiseConfig(voxel_size=0.01))
+        with pytest.raises(InputError, match="check the units"):
+            count_voxels(cloud.points, 0.01)
+
+
+def test_largest_grid_that_fits_still_works():
+    pts = np.array([[0.0, 0.0, 0.0], [1e6, 1e6, 1e6]])  # 1e8 cells per axis at 0.01 m: too many
+    with pytest.raises(InputError, match="too small"):
+        voxel_representatives(pts, 0.01)
+    np.testing.assert_array_equal(voxel_representatives(pts, 1e3), [0, 1])  # 1001**3 cells fit

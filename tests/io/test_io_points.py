@@ -141,6 +141,39 @@ def test_nan_points_dropped_with_count(tmp_path, caplog):
         c = read_points(tmp_path / "n.xyz")
     np.testing.assert_array_equal(c.points, [[0, 0, 0], [2, 2, 2]])
     assert "dropped 2 of 4 points" in caplog.text
+    # a warning, so that it shows with -q too
+    assert [r.levelno for r in caplog.records if "dropped 2 of 4" in r.getMessage()] == [logging.WARNING]
+
+
+def _o3d_ply(path, points):
+    import open3d as o3d
+
+    pc = o3d.t.geometry.PointCloud()
+    pc.point["positions"] = o3d.core.Tensor(points)
+    assert o3d.t.io.write_point_cloud(str(path), pc)
+    return path
+
+
+@pytest.mark.parametrize("dtype, offset, warned", [
+    (np.float32, 5e6, True),  # UTM northing in metres, stored as float32: 0.5 m steps
+    (np.float64, 5e6, False),
+    (np.float32, 100.0, False),
+])
+@pytest.mark.parametrize("fmt", ["ply", "npy"])
+def test_float32_precision_warning_for_utm_sized_coordinates(tmp_path, caplog, dtype, offset, warned, fmt):
+    pts = (np.random.default_rng(0).random((500, 3)) * 10 + offset).astype(dtype)
+    path = tmp_path / f"utm.{fmt}"
+    if fmt == "ply":
+        _o3d_ply(path, pts)
+    else:
+        np.save(path, pts)
+    with caplog.at_level(logging.WARNING, logger="scan2cad_jrd.io.points"):
+        c = read_points(path)
+    assert len(c) == 500
+    hits = [r.getMessage() for r in caplog.records if "float32" in r.getMessage()]
+    assert bool(hits) == warned
+    if warned:
+        assert str(path) in hits[0] and "0.5 apart" in hits[0]
 
 
 def test_las_without_laspy_names_the_install(tmp_path, monkeypatch):
