@@ -58,3 +58,16 @@ def write_text_atomic(path: PathLike, text: str) -> Path:
 def write_json_atomic(path: PathLike, obj, indent: int = 2) -> Path:
     """Write ``obj`` as JSON to ``path`` atomically (keys sorted for reproducible bytes)."""
     return write_text_atomic(path, json.dumps(obj, indent=indent, sort_keys=True) + "\n")
+
+
+def write_json_if_changed(path: PathLike, obj, indent: int = 2) -> bool:
+    """Write ``obj`` as :func:`write_json_atomic` does, but only when the file's bytes would
+    change; returns whether it wrote (a rerun that changes nothing leaves the file alone)."""
+    data = (json.dumps(obj, indent=indent, sort_keys=True) + "\n").encode("utf-8")
+    try:
+        if Path(path).read_bytes() == data:
+            return False
+    except OSError:
+        pass
+    write_bytes_atomic(path, data)
+    return True

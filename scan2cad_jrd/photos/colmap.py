@@ -500,9 +500,10 @@ def _registered_cameras(rec, photos: Dict[str, PhotoInfo]) -> Tuple[List[Registe
     return cams, ids
 
 
-def _fail(out_dir: Path, report: RegistrationReport, reason: str) -> StageError:
+def _fail(out_dir: Path, report: RegistrationReport, reason: str, photo_set: Path) -> StageError:
+    """Write the report and return the StageError naming the photo set (its folder's name)."""
     write_json_atomic(out_dir / REPORT_NAME, report.to_json())
-    return StageError(STAGE, reason, item=str(out_dir), report=report.to_json())
+    return StageError(STAGE, reason, item=Path(photo_set).name, report=report.to_json())
 
 
 def _model(pycolmap, image_dir: Path, given: Path, out_dir: Path, names: List[str], K: Optional[np.ndarray],
@@ -531,12 +532,12 @@ def _model(pycolmap, image_dir: Path, given: Path, out_dir: Path, names: List[st
         except (RuntimeError, ValueError) as e:  # COLMAP's failed checks surface as these
             with contextlib.suppress(FileNotFoundError):
                 (out_dir / f".{DATABASE_NAME}.tmp").unlink()
-            raise _fail(out_dir, report, f"COLMAP failed: {e}") from e
+            raise _fail(out_dir, report, f"COLMAP failed: {e}", given) from e
         report.n_reconstructions = len(models)
         if not models:
             report.images_failed = list(names)
             raise _fail(out_dir, report, f"no photo registered: COLMAP found no model in {len(names)} photos "
-                                         "(too little overlap or texture?)")
+                                         "(too little overlap or texture?)", given)
         order = sorted(models, key=lambda k: (models[k].num_reg_images(), models[k].num_points3D()), reverse=True)
         rec = models[order[0]]
         report.other_reconstructions = [
@@ -579,7 +580,8 @@ def reconstruct(
     if unknown:
         report.warnings.append(f"{len(unknown)} registered image(s) of the reused model are not in the folder")
     if len(cameras) < config.min_registered:
-        raise _fail(out_dir, report, f"only {len(cameras)} of {len(names)} photos registered (need {config.min_registered})")
+        raise _fail(out_dir, report, f"only {len(cameras)} of {len(names)} photos registered (need {config.min_registered})",
+                    given)
 
     with timer.step("filter"):
         xyz, rgb, err, tracks = _points_of(rec)

@@ -6,6 +6,7 @@ on. (``BaseException``s such as KeyboardInterrupt still stop the run; finished s
 """
 from __future__ import annotations
 
+import filecmp
 import json
 import logging
 import shutil
@@ -14,10 +15,10 @@ import time
 import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
 
 from scan2cad_jrd.errors import InputError, StageError
-from scan2cad_jrd.io.atomic import atomic_path, write_json_atomic
+from scan2cad_jrd.io.atomic import atomic_path, write_json_atomic, write_json_if_changed
 from scan2cad_jrd.pipeline.config import Pipeline, StageSpec
 from scan2cad_jrd.pipeline.items import Item
 from scan2cad_jrd.pipeline.outputs import ITEM_CONFIG_NAME, LOG_NAME
@@ -171,19 +172,25 @@ def _default_resources(spec: StageSpec, job: ItemJob) -> Fingerprint:
 
 
 def _publish(job: ItemJob, spec: StageSpec, result: StageResult) -> List[str]:
+    """Copy the stage's published outputs to the item folder (atomically, and only when their
+    bytes differ from what is there); returns their names."""
     written = []
     for key, fname in spec.stage_cls.publishes.items():
         if key in result.outputs:
-            with atomic_path(job.item_dir / fname) as tmp:
-                shutil.copyfile(result.outputs[key], tmp)
+            target = job.item_dir / fname
+            if not (target.is_file() and filecmp.cmp(result.outputs[key], target, shallow=False)):
+                with atomic_path(target) as tmp:
+                    shutil.copyfile(result.outputs[key], tmp)
             written.append(fname)
     return written
 
 
 def _run_stage(job: ItemJob, ws: ItemWorkspace, spec: StageSpec, done: List[StageSpec],
-               upstream: Mapping[str, StageResult], resources: Resources) -> Tuple[StageResult, str, str]:
+               upstream: Mapping[str, StageResult], resources: Resources,
+               before_run: Optional[Callable[[], None]] = None) -> Tuple[StageResult, str, str]:
     """Run one stage on the item, or reuse its finished output: ``(result, state, reason)`` with
-    state ``"done"`` (ran now, ``reason`` says why) or ``"cached"``. Raises what the stage raises."""
+    state ``"done"`` (ran now, ``reason`` says why) or ``"cached"``. ``before_run`` is called just
+    before the stage actually runs (not when it is reused). Raises what the stage raises."""
     item = job.item
     if item.kind not in spec.stage_cls.kinds:
         raise InputError(f"stage '{spec.name}' does not take items of kind '{item.kind}'", item.root)
@@ -203,6 +210,8 @@ def _run_stage(job: ItemJob, ws: ItemWorkspace, spec: StageSpec, done: List[Stag
         logger.info("%s: %s already done, skipped", item.name, spec.name)
         return ws.result_from_marker(spec.dir_name, marker), "cached", ""
     logger.info("%s: running %s (%s)", item.name, spec.name, why)
+    if before_run is not None:
+        before_run()
     sws = ws.begin(spec.dir_name)
     try:
         raw = stage.run(inputs, spec.config, sws)
@@ -219,7 +228,12 @@ def _run_stage(job: ItemJob, ws: ItemWorkspace, spec: StageSpec, done: List[Stag
 def run_item(job: ItemJob, cache: Optional[ResourceCache] = None) -> ItemStatus:
     """Run ``job.pipeline`` on ``job.item``, skipping finished stages; never raises Exception.
 
-    Writes ``OUT/<item>/config.resolved.json`` first and ``OUT/<item>/status.json`` last.
+    Writes ``OUT/<item>/config.resolved.json`` first and ``OUT/<item>/status.json`` last, each
+    only when its content changes. The item-level files of an earlier run (``status.json`` and
+    the published ones, e.g. ``result.json``) are removed just before the first stage that
+    really runs, since they no longer describe the item from then on; a rerun with nothing to
+    redo leaves them in place, so killing it loses nothing. Published files this run did not
+    produce (it failed earlier) are removed at the end.
     """
     t0 = time.perf_counter()
     handler = attach_log_file(job.out_dir)
@@ -229,10 +243,17 @@ def run_item(job: ItemJob, cache: Optional[ResourceCache] = None) -> ItemStatus:
     try:
         ws = ItemWorkspace(job.item_dir)
         ws.prepare()
-        # item-level files of an earlier run are rewritten by this one; until then they would lie
-        for stale in [ws.root / STATUS_NAME] + [ws.root / f for s in pipe.stages for f in s.stage_cls.publishes.values()]:
-            stale.unlink(missing_ok=True)
-        write_json_atomic(ws.root / ITEM_CONFIG_NAME, {
+        published = sorted({f for s in pipe.stages for f in s.stage_cls.publishes.values()})
+        invalidated: List[bool] = []
+
+        def invalidate() -> None:
+            # item-level files of an earlier run stop being true once a stage runs again
+            if not invalidated:
+                for stale in [STATUS_NAME, *published]:
+                    (ws.root / stale).unlink(missing_ok=True)
+                invalidated.append(True)
+
+        write_json_if_changed(ws.root / ITEM_CONFIG_NAME, {
             "item": item.to_json(), "pipeline": pipe.to_json(), "force": job.force,
             "resources": {k: None if v is None else str(v) for k, v in job.resources.items()}})
         resources = Resources(paths=dict(job.resources), cache=cache)
@@ -247,7 +268,7 @@ def run_item(job: ItemJob, cache: Optional[ResourceCache] = None) -> ItemStatus:
             st = StageStatus(spec.name, spec.dir_name, "failed")
             status.stages.append(st)
             try:
-                result, st.state, st.reason = _run_stage(job, ws, spec, done, upstream, resources)
+                result, st.state, st.reason = _run_stage(job, ws, spec, done, upstream, resources, invalidate)
                 st.summary = dict(result.summary)
                 upstream[spec.name] = result
                 done.append(spec)
@@ -264,6 +285,8 @@ def run_item(job: ItemJob, cache: Optional[ResourceCache] = None) -> ItemStatus:
             finally:
                 st.seconds = round(time.perf_counter() - ts, 4)
         status.ok = not failed
+        for name in set(published) - set(status.published):  # stale: not produced by this run
+            (ws.root / name).unlink(missing_ok=True)
         finished = True
     except Exception as e:  # the workspace itself failed (disk full, permissions)
         status.ok = False

@@ -62,6 +62,7 @@ def test_nothing_registers_noise_images(tmp_path):
         reconstruct(img, out, ReconstructConfig(densify=False, max_image_size=320, skip_unreadable=True))
     err = e.value
     assert err.stage == "reconstruct" and "registered" in err.reason
+    assert err.item == "img" and str(out) not in str(err)  # the photo set, not the output folder
     r = err.report
     assert r["n_found"] == 4 and r["n_used"] == 3 and r["n_registered"] == 0
     assert sorted(r["images_failed"]) == ["0.png", "1.png", "2.png"] and list(r["images_skipped"]) == ["3.jpg"]

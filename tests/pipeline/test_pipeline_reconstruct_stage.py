@@ -32,6 +32,8 @@ def test_photo_sets_that_cannot_reconstruct_fail_alone_with_the_report(tmp_path)
     noise = by["noise"].error
     assert (noise["stage"], noise["type"]) == ("reconstruct", "StageError")
     assert noise["report"]["n_registered"] == 0 and noise["report"]["images_failed"] == ["0.png", "1.png"]
+    # reported under its item, not under the stage's (since deleted) temporary folder
+    assert "on item 'noise'" in noise["message"] and ".tmp-" not in noise["message"]
     assert not list((tmp_path / "out").rglob(".tmp-*")) and not (tmp_path / "out" / "noise" / "01_reconstruct").exists()
 
 

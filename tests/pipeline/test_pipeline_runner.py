@@ -186,3 +186,56 @@ def test_read_stage_on_the_shared_depth_scans(tmp_path, shared_data):
         want = read_points(scans / f"{st.item}.pcd")
         assert len(cloud) == len(want) == st.stages[0].summary["n_points"] > 1000
         np.testing.assert_array_equal(cloud.points, want.points)
+
+
+def test_killed_no_op_rerun_keeps_the_item_files(tmp_path, runlog, monkeypatch):
+    from pipeline_test_stages import box_source, write_test_database
+
+    from scan2cad_jrd.pipeline import jobs
+
+    make_scans(tmp_path / "scans", 1)
+    db = write_test_database(tmp_path / "db.json", [box_source()])
+    pipe = write_pipeline(tmp_path / "p.toml", ["copy", "fake_retrieve", "export"])
+    opts = RunOptions(progress=False, resources={"database": db}, write_index=False)
+    assert run_batch([tmp_path / "scans"], tmp_path / "out", pipeline=pipe, registry=make_registry(), options=opts).ok
+    item = tmp_path / "out" / "scan_00"
+    before = {n: (item / n).read_bytes() for n in ("status.json", "result.json", "config.resolved.json")}
+    mtimes = {n: (item / n).stat().st_mtime_ns for n in before}
+
+    real, calls = jobs._run_stage, []
+
+    def killed_on_the_second_stage(*a, **k):
+        calls.append(a[2].name)
+        if len(calls) == 2:
+            raise KeyboardInterrupt("killed in the middle of a rerun that had nothing to do")
+        return real(*a, **k)
+
+    monkeypatch.setattr(jobs, "_run_stage", killed_on_the_second_stage)
+    with pytest.raises(KeyboardInterrupt):
+        run_batch([tmp_path / "scans"], tmp_path / "out", pipeline=pipe, registry=make_registry(), options=opts)
+    assert {n: (item / n).read_bytes() for n in before} == before  # nothing lost or changed
+    monkeypatch.setattr(jobs, "_run_stage", real)
+    res = run_batch([tmp_path / "scans"], tmp_path / "out", pipeline=pipe, registry=make_registry(), options=opts)
+    assert {s.state for s in res.statuses[0].stages} == {"cached"}
+    # a no-op rerun writes only what changed: the result and the item config are not rewritten
+    assert (item / "result.json").stat().st_mtime_ns == mtimes["result.json"]
+    assert (item / "config.resolved.json").stat().st_mtime_ns == mtimes["config.resolved.json"]
+
+
+def test_a_stage_that_reruns_invalidates_the_item_files_first(tmp_path, runlog, monkeypatch):
+    """The other half: when a stage does run again, status.json and result.json of the earlier run
+    are removed before it starts, so a run killed then leaves no stale claim behind."""
+    from pipeline_test_stages import box_source, write_test_database
+
+    scans = make_scans(tmp_path / "scans", 1)
+    db = write_test_database(tmp_path / "db.json", [box_source()])
+    pipe = write_pipeline(tmp_path / "p.toml", ["copy", "fake_retrieve", "export"])
+    opts = RunOptions(progress=False, resources={"database": db}, write_index=False)
+    assert run_batch([tmp_path / "scans"], tmp_path / "out", pipeline=pipe, registry=make_registry(), options=opts).ok
+    np.save(scans[0], np.random.default_rng(9).normal(size=(70, 3)))  # the input changes
+    monkeypatch.setenv("S2C_TEST_INTERRUPT_ITEM", "scan_00")
+    pipe2 = write_pipeline(tmp_path / "p2.toml", ["copy", "stats", "fake_retrieve", "export"])
+    with pytest.raises(KeyboardInterrupt):
+        run_batch([tmp_path / "scans"], tmp_path / "out", pipeline=pipe2, registry=make_registry(), options=opts)
+    item = tmp_path / "out" / "scan_00"
+    assert not (item / "status.json").exists() and not (item / "result.json").exists()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import os
 
+from scan2cad_jrd.errors import StageError
 from scan2cad_jrd.photos.colmap import REPORT_NAME, ReconstructConfig
 from scan2cad_jrd.pipeline.artifacts import write_cloud
 from scan2cad_jrd.pipeline.stage import Stage, StageInputs, StageResult
@@ -35,7 +36,12 @@ class ReconstructStage(Stage):
     def run(self, inputs: StageInputs, config: ReconstructConfig, workspace) -> StageResult:
         from scan2cad_jrd.photos.colmap import reconstruct
 
-        result = reconstruct(inputs.item.root, workspace.dir / "colmap", _worker_threads(config))
+        try:
+            result = reconstruct(inputs.item.root, workspace.dir / "colmap", _worker_threads(config))
+        except StageError as e:
+            if e.item == inputs.item.name:
+                raise
+            raise StageError(e.stage, e.reason, item=inputs.item.name, report=e.report) from e
         cloud = result.gravity_aligned_cloud() if result.gravity is not None else result.cloud
         out = write_cloud(workspace.dir / "cloud.npz", cloud)
         outputs = {"cloud": out}
