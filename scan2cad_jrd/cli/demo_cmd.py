@@ -6,6 +6,9 @@ from typing import Optional
 
 import typer
 
+from scan2cad_jrd.cli.errors import record_traceback
+from scan2cad_jrd.errors import Scan2CADError
+
 app = typer.Typer(no_args_is_help=True)
 
 
@@ -29,11 +32,18 @@ def demo(
     from rich.table import Table
 
     from scan2cad_jrd.demo import DemoConfig, run_demo
+    from scan2cad_jrd.pipeline.outputs import LOG_NAME
     from scan2cad_jrd.pipeline.preflight import check_resources
 
     check_resources(database=db, model=model)  # before the room is generated
-    res = run_demo(out, DemoConfig(seed=seed, n_objects=n_objects, workers=workers, progress=progress),
-                   model=model, database=db)
+    try:
+        res = run_demo(out, DemoConfig(seed=seed, n_objects=n_objects, workers=workers, progress=progress),
+                       model=model, database=db)
+    except Scan2CADError:
+        raise  # already one line naming the file
+    except Exception as e:  # an OS error or a bug: its traceback goes to OUT/run.log
+        record_traceback(out / LOG_NAME, e)
+        raise
     ev = res.evaluation
     table = Table(title=f"scan2cad demo: {ev.n_found}/{ev.n_truth} objects found ({ev.n_visible} visible), "
                         f"{ev.n_spurious} spurious")

@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import Optional
 
 from scan2cad_jrd.errors import DependencyError, InputError, Scan2CADError, StageError
-from scan2cad_jrd.pipeline.outputs import LOG_NAME
 
 #: Exit codes (see :mod:`scan2cad_jrd.cli.main`).
 EXIT_USAGE, EXIT_DEPENDENCY, EXIT_STAGE, EXIT_INTERNAL = 2, 3, 4, 5
@@ -61,13 +60,13 @@ def error_line(exc: BaseException) -> str:
     return " ".join([msg.replace("\n", " "), *notes])
 
 
-def record_traceback(folder: Optional[Path], exc: BaseException) -> Optional[Path]:
-    """Append ``exc``'s traceback to ``folder/run.log`` when ``folder`` is an existing folder and
-    the file can be written; returns the log's path (None when it could not be written). Adds a
-    note naming the log to ``exc``, so the one-line message points to it."""
-    if folder is None or not Path(folder).is_dir():
+def record_traceback(log_path: Path, exc: BaseException) -> Optional[Path]:
+    """Append ``exc``'s traceback to ``log_path`` (a run's ``run.log``) when its folder exists and
+    the file can be written; returns the path (None when it could not be written). Adds a note
+    naming the log to ``exc``, so the one-line message points to it."""
+    path = Path(log_path)
+    if not path.parent.is_dir():
         return None
-    path = Path(folder) / LOG_NAME
     text = "".join(traceback.format_exception(exc))
     try:
         with open(path, "a", encoding="utf-8") as f:

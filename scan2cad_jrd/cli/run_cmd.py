@@ -72,6 +72,7 @@ def run(
     Exit code 1 when any item failed (each failure is in OUT/<item>/status.json).
     """
     from scan2cad_jrd.pipeline.preflight import check_resources
+    from scan2cad_jrd.pipeline.outputs import LOG_NAME
     from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
 
     check_resources(database=db, model=model)  # a bad --db/--model fails here, before any item runs
@@ -82,7 +83,7 @@ def run(
     except Scan2CADError:
         raise  # already one line naming the file
     except Exception as e:  # an OS error or a bug: its traceback goes to OUT/run.log
-        record_traceback(out, e)
+        record_traceback(out / LOG_NAME, e)
         raise
     _print_summary(result, quiet)
     if not result.ok:

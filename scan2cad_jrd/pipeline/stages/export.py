@@ -8,7 +8,7 @@ Units: everything exported is in **metres** — the meshes, the poses (``world_f
 fit figures, whose thresholds (``fscore_thresholds``) are metres too — in the scan's own frame
 scaled to metres (``export_from_input``, the unit scale the denoise stage found; identity for a
 metric scan). ``result.json`` says so: ``units`` ("m"), ``input_units`` (the unit the scan was
-taken to be in), ``units_decided_by`` ("config", "file", "detected" or "assumed"),
+taken to be in, after the read stage's ``units_scale`` when one is set), ``units_decided_by`` ("config", "file", "detected" or "assumed"),
 ``detected_units`` (what the extent suggests) and ``scale_to_metres``. The per-object point files
 the records name stay in the input's units. A cloud of unknown scale (e.g. photos reconstructed
 without a known scale, units "sfm") is exported in its own units, and ``units`` says which.
