@@ -123,7 +123,8 @@ class _Walk:
             return
         real = folder.resolve()
         if real in self.entered:
-            self.skip(folder, f"symbolic link loop: {real} was already searched", logging.WARNING)
+            self.skip(folder, f"{real} was already searched (a symbolic link loop, or a second way to "
+                              "the same folder)", logging.WARNING)
             return
         self.entered.add(real)
         children = self.listing(folder)

@@ -32,8 +32,10 @@ import pytest
 from scan2cad_jrd.demo import evaluate_item, synthetic_object_scan, synthetic_room_scan
 from scan2cad_jrd.io.points import write_points
 from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
+from scan2cad_jrd.structures import PointCloud
 
 OBJECTS = (("chair", 13), ("table", 11), ("cabinet", 12))
+MM_OBJECT = ("table", 11)
 ROOM_SEED = 0
 TINY = {"per_object": 4.0, "median_vs_poisson": 2.0, "room_mean": 1.5}
 BUNDLED = {"per_object": 4.0, "median_vs_poisson": 1.0, "room_mean": 0.6}
@@ -50,14 +52,18 @@ def runs(model_files, tmp_path_factory):
     room = synthetic_room_scan(ROOM_SEED)
     write_points(tmp / "inputs" / "room.ply", room.cloud)
     truth["room"] = room.truth
+    # the same table scan in millimetres (scored against the metric one, see test_millimetre_scan...)
+    cat, seed = MM_OBJECT
+    mm = synthetic_object_scan(seed, cat).cloud
+    write_points(tmp / "inputs" / f"{cat}_{seed}_mm.ply", PointCloud(mm.points * 1000.0, colors=mm.colors))
     res = run_batch([tmp / "inputs"], tmp / "out", options=RunOptions(progress=False, resources=model_files.resources()))
     evals = {name: evaluate_item(tmp / "out" / name, t) for name, t in truth.items()}
     bounds = BUNDLED if model_files.bundled else TINY
-    return res, evals, bounds
+    return res, evals, bounds, tmp / "out"
 
 
 def test_every_scan_runs_the_whole_pipeline(runs):
-    res, _, _ = runs
+    res, _, _, _ = runs
     assert res.ok, {s.item: s.error for s in res.statuses if not s.ok}
     for st in res.statuses:
         assert [s.name for s in st.stages] == ["read", "denoise", "support", "segment", "canonicalise",
@@ -65,7 +71,7 @@ def test_every_scan_runs_the_whole_pipeline(runs):
 
 
 def test_single_objects_within_the_bound(runs):
-    _, evals, bounds = runs
+    _, evals, bounds, _ = runs
     for cat, seed in OBJECTS:
         ev = evals[f"{cat}_{seed}"]
         (obj,) = ev.objects
@@ -76,7 +82,7 @@ def test_single_objects_within_the_bound(runs):
 
 def test_cad_meshes_beat_the_scans_poisson_surface(runs):
     """Over every found object of the set (single objects and the room's), by the median."""
-    _, evals, bounds = runs
+    _, evals, bounds, _ = runs
     found = [o for ev in evals.values() for o in ev.objects if o.found]
     assert len(found) == len(OBJECTS) + 3
     mesh = np.median([o.chamfer_mesh_e2 for o in found])
@@ -86,11 +92,34 @@ def test_cad_meshes_beat_the_scans_poisson_surface(runs):
 
 
 def test_room_objects_found_vs_truth(runs):
-    _, evals, bounds = runs
+    _, evals, bounds, _ = runs
     ev = evals["room"]
     assert ev.n_visible == 3 and ev.n_found_visible == ev.n_visible, ev.to_json()
     assert ev.n_spurious == 0, ev.to_json()
     assert ev.mean("chamfer_mesh_e2") < bounds["room_mean"], ev.to_json()
+
+
+def test_millimetre_scan_is_exported_in_metres_like_the_metric_one(runs):
+    """The table scan in millimetres: result.json says mm came in and metres went out, the mesh has
+    the metric scan's size and its fit figures are of the same order (the front-end runs on points
+    scaled by 0.001, so the two runs may differ a little, but never by the factor 1000)."""
+    import json
+
+    from scan2cad_jrd.io.meshes import read_mesh
+
+    _, _, _, out = runs
+    cat, seed = MM_OBJECT
+    m = json.loads((out / f"{cat}_{seed}" / "result.json").read_text())
+    mm = json.loads((out / f"{cat}_{seed}_mm" / "result.json").read_text())
+    assert (mm["units"], mm["input_units"], mm["detected_units"]) == ("m", "mm", "mm")
+    assert mm["scale_to_metres"] == pytest.approx(0.001) and m["scale_to_metres"] == 1.0
+    assert mm["n_objects"] == m["n_objects"] == 1
+    (om,), (omm,) = m["objects"], mm["objects"]
+    ext_m = np.ptp(read_mesh(out / f"{cat}_{seed}" / om["files"]["ply"])[0], axis=0)
+    ext_mm = np.ptp(read_mesh(out / f"{cat}_{seed}_mm" / omm["files"]["ply"])[0], axis=0)
+    np.testing.assert_allclose(np.sort(ext_mm), np.sort(ext_m), rtol=0.15)
+    assert omm["fit"]["chamfer_scan_to_mesh"] < 4 * om["fit"]["chamfer_scan_to_mesh"] + 1e-4, (om["fit"], omm["fit"])
+    assert omm["fit"]["fscore@0.05"] > 0.5 * om["fit"]["fscore@0.05"], (om["fit"], omm["fit"])
 
 
 def test_real_depth_scans(shared_data, model_files, tmp_path):

@@ -151,7 +151,7 @@ def test_skipped_paths_are_logged_and_listed_in_the_summary(tmp_path, caplog, mo
     assert "named like a scan file" in reasons["folder.ply"]
     assert "unknown extension '.md'" in reasons[os.path.join("folder.ply", "readme.md")]
     assert "link loop" in reasons["loop"]
-    assert "link loop" in reasons[os.path.join("sub", "up")]
+    assert "was already searched (a symbolic link loop" in reasons[os.path.join("sub", "up")]
     assert "no point files" in reasons["empty_objects"]
     logged = caplog.text
     for path in reasons:
