@@ -31,8 +31,8 @@ from scan2cad_jrd.io.atomic import write_json_atomic
 from scan2cad_jrd.pipeline.config import Pipeline, default_pipeline_name, load_pipeline
 from scan2cad_jrd.pipeline.executors import Executor, SerialExecutor
 from scan2cad_jrd.pipeline.items import Item, Skipped, discover
-from scan2cad_jrd.pipeline.outputs import PIPELINE_RESOLVED_NAME, mark_output_folder
 from scan2cad_jrd.pipeline.jobs import ItemJob, ItemStatus, attach_log_file, detach_log_file, failed_status, write_status
+from scan2cad_jrd.pipeline.outputs import PIPELINE_RESOLVED_NAME, mark_output_folder
 from scan2cad_jrd.pipeline.registry import StageRegistry, default_registry
 
 logger = logging.getLogger(__name__)
