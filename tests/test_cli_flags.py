@@ -67,6 +67,7 @@ SPECS: Dict[Tuple[str, ...], Dict[str, tuple]] = {
         "workers": param(LocalExecutor.__init__, "workers"),
         "executor": INPUT,  # which executor class
         "scheduler": param(DaskExecutor.__init__, "scheduler_address"),
+        "scheduler_timeout": param(DaskExecutor.__init__, "connect_timeout"),
         "force": field(RunOptions, "force"),
         "quiet": field(RunOptions, "progress", negated=True),
     },

@@ -6,7 +6,9 @@ from typing import Optional
 
 import typer
 
+from scan2cad_jrd.cli.errors import record_traceback
 from scan2cad_jrd.cli.flags import config_from_flags
+from scan2cad_jrd.errors import Scan2CADError
 
 #: options that set :class:`~scan2cad_jrd.demo.DemoConfig` fields
 FLAG_FIELDS = {"seed": "seed", "n_objects": "n_objects", "workers": "workers", "progress": "progress"}
@@ -35,8 +37,18 @@ def demo(
     from rich.table import Table
 
     from scan2cad_jrd.demo import DemoConfig, run_demo
+    from scan2cad_jrd.pipeline.outputs import LOG_NAME
+    from scan2cad_jrd.pipeline.preflight import check_resources
 
-    res = run_demo(out, config_from_flags(DemoConfig, FLAG_FIELDS, ctx.params), model=model, database=db)
+    check_resources(database=db, model=model)  # before the room is generated
+    try:
+        res = run_demo(out, config_from_flags(DemoConfig, FLAG_FIELDS, ctx.params),
+                       model=model, database=db)
+    except Scan2CADError:
+        raise  # already one line naming the file
+    except Exception as e:  # an OS error or a bug: its traceback goes to OUT/run.log
+        record_traceback(out / LOG_NAME, e)
+        raise
     ev = res.evaluation
     table = Table(title=f"scan2cad demo: {ev.n_found}/{ev.n_truth} objects found ({ev.n_visible} visible), "
                         f"{ev.n_spurious} spurious")

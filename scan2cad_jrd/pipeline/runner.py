@@ -4,19 +4,24 @@
 
     pipeline.resolved.json   the pipelines (defaults filled in), resources and executor of the run
     run.log                  the log of the run (appended by every worker)
-    summary.json             one entry per item: ok / failed with stage, error type and message
+    summary.json             one entry per item: ok / failed with stage, error type and message;
+                             "skipped": every path input discovery did not use, with the reason
+    .scan2cad-output         marks OUT as an output folder (input discovery never enters it)
     index.html               the static report (export/report.py)
     <item>/                  per item: stage folders, config.resolved.json, status.json, result.json
 
-One OUT folder is used by one run at a time (``OUT/.run.lock``; a lock left by a killed run on this
-host is taken over).
+One OUT folder is used by one run at a time (``OUT/.run.lock``, an ``fcntl`` lock held for the whole
+run; the file left by a killed run is taken over, since nobody holds its lock).
 """
 from __future__ import annotations
 
 import contextlib
+import fcntl
+import json
 import logging
 import os
 import socket
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, Iterator, List, Mapping, Optional, Sequence, Union
@@ -25,14 +30,14 @@ from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.io.atomic import write_json_atomic
 from scan2cad_jrd.pipeline.config import Pipeline, default_pipeline_name, load_pipeline
 from scan2cad_jrd.pipeline.executors import Executor, SerialExecutor
-from scan2cad_jrd.pipeline.items import Item, discover_items
+from scan2cad_jrd.pipeline.items import Item, Skipped, discover
 from scan2cad_jrd.pipeline.jobs import ItemJob, ItemStatus, attach_log_file, detach_log_file, failed_status, write_status
+from scan2cad_jrd.pipeline.outputs import PIPELINE_RESOLVED_NAME, mark_output_folder
 from scan2cad_jrd.pipeline.registry import StageRegistry, default_registry
 
 logger = logging.getLogger(__name__)
 
 SUMMARY_NAME = "summary.json"
-PIPELINE_RESOLVED_NAME = "pipeline.resolved.json"
 LOCK_NAME = ".run.lock"
 
 
@@ -74,45 +79,69 @@ class BatchResult:
         return self.n_failed == 0
 
 
-def _pid_alive(pid: int) -> bool:
+def _owner_text(path: Path) -> str:
+    """``"<host> pid <pid>, started <time>"`` from a lock file, or a vaguer note when unreadable."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+        owner = json.loads(path.read_text(encoding="utf-8"))
+        started = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(float(owner["started"])))
+        return f"{owner['host']} pid {int(owner['pid'])}, started {started}"
+    except (OSError, ValueError, KeyError, TypeError):
+        return "owner not yet written"
 
 
 @contextlib.contextmanager
 def run_lock(out_dir: Path) -> Iterator[Path]:
-    """Hold ``OUT/.run.lock`` for the duration; InputError when another live run holds it."""
+    """Hold ``OUT/.run.lock`` for the duration; InputError when another run holds it.
+
+    The lock is an exclusive ``fcntl.flock`` on the file, held for the whole run, so two runs can
+    never both hold it, and the kernel releases it when its process dies (a lock file left by a
+    killed run is simply taken over: nobody holds it). The file records the owner (``pid``,
+    ``host``, ``started``) for the refusal message. It is removed, still locked, on release;
+    a process that locked a file removed meanwhile sees that the path no longer names it and
+    tries again.
+    """
     path = Path(out_dir) / LOCK_NAME
-    me = f"{socket.gethostname()} {os.getpid()}"
-    for _ in range(2):
+    while True:
         try:
-            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-        except FileExistsError:
-            try:
-                host, pid = path.read_text().split()
-                stale = host == socket.gethostname() and not _pid_alive(int(pid))
-            except (OSError, ValueError):
-                stale = True
-            if not stale:
-                raise InputError(f"another run ({host} pid {pid}) is writing to this folder; "
-                                 f"wait for it or delete {LOCK_NAME} if it is gone", out_dir) from None
-            logger.warning("taking over the lock of an interrupted run in %s", out_dir)
-            path.unlink(missing_ok=True)
-            continue
-        with os.fdopen(fd, "w") as f:
-            f.write(me)
-        break
-    else:  # pragma: no cover - two runs racing for a stale lock
-        raise InputError("could not take the run lock", path)
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as e:
+            raise InputError(f"cannot create the run lock {LOCK_NAME} ({e.strerror or e})", out_dir) from e
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise InputError(f"another run ({_owner_text(path)}) is writing to this folder; wait for it to "
+                             "finish or use another output folder", out_dir) from None
+        except OSError as e:
+            os.close(fd)
+            raise InputError(f"cannot lock {LOCK_NAME} ({e.strerror or e})", out_dir) from e
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(path))
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # locked a file the previous owner had already removed: take the new one
     try:
+        owner = json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": time.time()})
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, owner.encode("utf-8"), 0)
         yield path
     finally:
-        path.unlink(missing_ok=True)
+        try:
+            path.unlink(missing_ok=True)
+        finally:
+            os.close(fd)
+
+
+def _make_output_folder(out: Path) -> None:
+    """Create OUT (and its parents); InputError naming it when that is impossible."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except FileExistsError as e:
+        raise InputError(f"cannot create the output folder: {e.filename} exists and is not a folder", out) from e
+    except OSError as e:
+        raise InputError(f"cannot create the output folder ({e.strerror or e})", out) from e
 
 
 PipelineArg = Union[None, PathLike, Pipeline]
@@ -146,8 +175,9 @@ def _progress(enabled: bool, total: int):
                     transient=False)
 
 
-def summary_json(statuses: Sequence[ItemStatus], pipelines: Mapping[str, Pipeline]) -> dict:
-    """The content of ``OUT/summary.json``."""
+def summary_json(statuses: Sequence[ItemStatus], pipelines: Mapping[str, Pipeline],
+                 skipped: Sequence[Skipped] = ()) -> dict:
+    """The content of ``OUT/summary.json`` (``skipped``: the paths input discovery did not use)."""
     items = []
     for s in statuses:
         d = s.to_json()
@@ -158,7 +188,7 @@ def summary_json(statuses: Sequence[ItemStatus], pipelines: Mapping[str, Pipelin
     n_ok = sum(s.ok for s in statuses)
     return {"ok": n_ok == len(statuses), "n_items": len(statuses), "n_ok": n_ok,
             "n_failed": len(statuses) - n_ok, "pipelines": sorted({p.name for p in pipelines.values()}),
-            "items": items}
+            "items": items, "skipped": [sk.to_json() for sk in skipped]}
 
 
 def run_batch(inputs: Union[Sequence[PathLike], Sequence[Item]], out_dir: PathLike, *,
@@ -172,8 +202,14 @@ def run_batch(inputs: Union[Sequence[PathLike], Sequence[Item]], out_dir: PathLi
     Raises InputError for bad inputs or pipelines (before anything runs).
     """
     out = Path(out_dir)
-    items = list(inputs) if inputs and all(isinstance(i, Item) for i in inputs) else \
-        discover_items(inputs, exclude=[out])  # type: ignore[arg-type]
+    if out.exists() and not out.is_dir():
+        raise InputError("the output folder is an existing file; pass a folder (new or from an earlier run)", out)
+    skipped: List[Skipped] = []
+    if inputs and all(isinstance(i, Item) for i in inputs):
+        items = list(inputs)  # type: ignore[arg-type]
+    else:
+        found = discover(inputs, exclude=[out])  # type: ignore[arg-type]
+        items, skipped = found.items, found.skipped
     names = [i.name for i in items]
     if len(set(names)) != len(names):
         raise InputError(f"item names must be unique, got {names}")
@@ -184,8 +220,9 @@ def run_batch(inputs: Union[Sequence[PathLike], Sequence[Item]], out_dir: PathLi
     for name, p in resources.items():
         if p is not None and not p.exists():
             raise InputError(f"{name} file does not exist", p)
-    out.mkdir(parents=True, exist_ok=True)
+    _make_output_folder(out)
     with run_lock(out):
+        mark_output_folder(out, "batch")
         handler = attach_log_file(out)
         try:
             unique = {p.source: p for p in pipes.values()}
@@ -224,7 +261,7 @@ def run_batch(inputs: Union[Sequence[PathLike], Sequence[Item]], out_dir: PathLi
                 for i, st in zip(job_index, executor.run(jobs, on_result)):
                     statuses[i] = st
             ordered = [statuses[i] for i in range(len(items))]
-            summary_path = write_json_atomic(out / SUMMARY_NAME, summary_json(ordered, pipes))
+            summary_path = write_json_atomic(out / SUMMARY_NAME, summary_json(ordered, pipes, skipped))
             index_path = None
             if options.write_index:
                 from scan2cad_jrd.export.report import write_index
