@@ -116,14 +116,14 @@ def main(argv=None) -> int:
     from scan2cad_jrd.frontend.yaw import TemplateChamferScorer, YawConfig, estimate_yaw
     from scan2cad_jrd.geometry.canonical import normalize_points
     from scan2cad_jrd.io.atomic import write_text_atomic
-    from scan2cad_jrd.models.default import database_for_model
-    from scan2cad_jrd.pipeline.stages.model_fit import ModelFitScorer, load_model
+    from scan2cad_jrd.models.fitting import ModelFitScorer
+    from scan2cad_jrd.models.loading import load_model
     from scan2cad_jrd.synth.scanner import ScannerConfig
     from scan2cad_jrd.synth.scenes import generated_source, scan_object
 
     t0 = time.perf_counter()
     loaded = load_model(None)
-    db = database_for_model(loaded.path)
+    db = loaded.recorded_database()
     prep = loaded.prepared(db)
     t_load = time.perf_counter() - t0
     print(f"model {loaded.path.name}, {len(prep.source_ids)} sources prepared in {t_load:.1f} s", flush=True)

@@ -1,9 +1,11 @@
 """The jointly trained model: retrieval space + deformation network, saved as one safetensors file.
 
 The file's metadata holds the architecture (JSON), the ids of the sources the model was trained
-for (in order) and the checksum of their database: source codes and per-source scales are tied to
-those sources, so :func:`check_database` refuses a database whose ids or part counts differ. A
-checksum difference alone (e.g. the same generator seeds rebuilt with another numpy) is logged.
+for (in order), the checksum of their database and the record of that database (id, checksum, how
+to rebuild or find it: :mod:`scan2cad_jrd.models.database_record`): source codes and per-source
+scales are tied to those sources, so :func:`model_source_indices` refuses a database whose ids or
+part counts differ. A checksum difference alone (e.g. the same generator seeds rebuilt with another
+numpy) is logged.
 """
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ import logging
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Dict, Tuple, Union
+from typing import Dict, Optional, Tuple, Union
 
 import torch
 from safetensors import safe_open
@@ -20,7 +22,10 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.database.store import SourceDatabase
 from scan2cad_jrd.io.atomic import atomic_path
+from scan2cad_jrd.models.database_record import (RECORD_KEY, DatabaseRecord, metadata_entry, record_from_metadata,
+                                                 record_from_recipe, record_of_database)
 from scan2cad_jrd.models.deformation import DeformationConfig, DeformationNetwork
 from scan2cad_jrd.models.retrieval import RetrievalSpace
 
@@ -73,11 +78,23 @@ class JointModel(nn.Module):
         return meta
 
 
-def save_joint_model(path: PathLike, model: JointModel, extra_meta: Dict[str, str] = None) -> Path:
-    """Write ``model`` (state dict + architecture + database checksum) atomically to ``path``."""
+def save_joint_model(path: PathLike, model: JointModel, extra_meta: Dict[str, str] = None,
+                     database: Optional[Union[SourceDatabase, DatabaseRecord]] = None) -> Path:
+    """Write ``model`` (state dict + architecture + database checksum) atomically to ``path``.
+
+    database : the database the model was trained with (or its record), recorded in the file; when
+    None, a ``"database"`` entry of ``extra_meta`` is kept, else the record is derived from the
+    ``"recipe"`` entry when there is one (what ``scan2cad train`` writes).
+    """
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    meta = model.metadata(extra_meta)
+    if database is not None:
+        record = database if isinstance(database, DatabaseRecord) else record_of_database(database)
+        meta.update(metadata_entry(record))
+    elif RECORD_KEY not in meta and "recipe" in meta:
+        meta.update(metadata_entry(record_from_recipe(json.loads(meta["recipe"]), model.database_checksum)))
     with atomic_path(path) as tmp:
-        save_file(state, str(tmp), metadata=model.metadata(extra_meta))
+        save_file(state, str(tmp), metadata=meta)
     return Path(path)
 
 
@@ -94,6 +111,12 @@ def read_joint_metadata(path: PathLike) -> Dict[str, str]:
     if meta.get("format") != FORMAT:
         raise InputError(f"not a {FORMAT} file (format {meta.get('format')!r})", p)
     return meta
+
+
+def read_database_record(path: PathLike) -> DatabaseRecord:
+    """The record of the database the model at ``path`` was trained with (InputError naming the
+    file when it has none)."""
+    return record_from_metadata(read_joint_metadata(path), path)
 
 
 def model_source_indices(path: PathLike, database) -> list:

@@ -83,12 +83,14 @@ class Resources:
         p = self.paths.get(name)
         return None if p is None else Path(p)
 
-    def load(self, name: str, loader: Callable[[Optional[Path]], T]) -> T:
+    def load(self, name: str, loader: Callable[[Optional[Path]], T], from_resource: Optional[str] = None) -> T:
         """``loader(path)`` for resource ``name``, loaded once per worker process and reused.
 
-        ``loader`` must be a module-level function (it is part of the cache key).
+        ``loader`` must be a module-level function (it is part of the cache key). ``from_resource``:
+        load ``name`` from another resource's file (e.g. the database a model file records), keyed
+        by that file.
         """
-        path = self.path(name)
+        path = self.path(from_resource or name)
         if self.cache is None:
             return loader(path)
         return self.cache.get(name, path, loader)

@@ -44,6 +44,7 @@ from scan2cad_jrd.geometry.deform import deform_samples, take_sources
 from scan2cad_jrd.geometry.direct_optimization import DOConfig, direct_optimize
 from scan2cad_jrd.models.deformation import DeformationNetwork
 from scan2cad_jrd.models.inference import SourceIndex, retrieve
+from scan2cad_jrd.models.loading import load_model
 from scan2cad_jrd.structures.source_batch import SourceBatch
 from scan2cad_jrd.training.targets import TargetSet
 
@@ -570,32 +571,29 @@ class LoadedModel(NamedTuple):
 
 
 def load_model_for_eval(path, cache_dir=None) -> LoadedModel:
-    """Load a model written by :func:`~scan2cad_jrd.training.recipe.run_recipe` together with the
-    database it was trained with (sources matched by id and part count) and, when present, its DF
-    network."""
+    """Load a model written by :func:`~scan2cad_jrd.training.recipe.run_recipe` (through
+    :func:`~scan2cad_jrd.models.loading.load_model`) together with the database it records (sources
+    matched by id and part count), its training recipe and, when present, its DF network."""
     import json
     from pathlib import Path
 
     from safetensors.torch import load_file
 
     from scan2cad_jrd.errors import InputError
-    from scan2cad_jrd.models.joint_model import load_joint_model, model_source_indices, read_joint_metadata
-    from scan2cad_jrd.training.recipe import RecipeConfig, _build, open_database
+    from scan2cad_jrd.training.recipe import RecipeConfig, _build
 
     path = Path(path)
-    meta = read_joint_metadata(path)
+    loaded = load_model(path)
+    meta = loaded.metadata
     if "recipe" not in meta:
         raise InputError("model has no training recipe in its metadata (not written by `scan2cad train`?)", path)
     try:
         recipe = _build(RecipeConfig, json.loads(meta["recipe"]), "recipe")
     except (ValueError, TypeError) as e:
         raise InputError(f"unreadable recipe metadata ({e})", path) from e
-    db = open_database(recipe.data, cache_dir)
-    keep = np.asarray(model_source_indices(path, db), np.int64)
-    model = load_joint_model(path)
-    geoms = db.geometries(keep.tolist())
-    index = SourceIndex.from_geometries(geoms, model.retrieval_config.n_points)
-    index.refresh_centers(model)
+    prep = loaded.prepared(loaded.recorded_database(cache_dir))
+    keep = np.asarray(prep.positions, np.int64)
+    model, index = loaded.model, prep.index
     df = None
     df_path = path.parent / "deformation_df.safetensors"
     if df_path.is_file():

@@ -1,11 +1,16 @@
-"""The bundled default model: loads without pickle, matches its database, retrieves sensibly."""
+"""The bundled default model: loads without pickle, records and matches its database, retrieves sensibly."""
+import json
+
 import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
 
-from scan2cad_jrd.models.default import DEFAULT_MODEL, load_default
-from scan2cad_jrd.models.inference import SourceIndex, deform, retrieve
+from scan2cad_jrd.database.default import default_database
+from scan2cad_jrd.geometry.chamfer import chamfer_distance
+from scan2cad_jrd.models.default import ASSETS, DEFAULT_MODEL
+from scan2cad_jrd.models.inference import deform, retrieve
+from scan2cad_jrd.models.loading import load_model
 from scan2cad_jrd.synth.furniture import generate_many
 from scan2cad_jrd.training.targets import TargetConfig, make_targets
 
@@ -13,15 +18,32 @@ from scan2cad_jrd.training.targets import TargetConfig, make_targets
 @pytest.fixture(scope="module")
 def bundled():
     assert DEFAULT_MODEL.is_file(), f"bundled model missing at {DEFAULT_MODEL}"
-    model, db, positions = load_default()
-    index = SourceIndex.from_geometries([db.geometry(p) for p in positions], model.retrieval_config.n_points)
-    return model, db, positions, index
+    loaded = load_model()
+    db = loaded.recorded_database()
+    prep = loaded.prepared(db)
+    return loaded.model, db, prep.positions, prep.index
 
 
 def test_bundled_model_is_a_plain_state_dict():
     state = load_file(str(DEFAULT_MODEL))  # safetensors: tensors only, nothing unpickled
     assert all(isinstance(v, torch.Tensor) for v in state.values())
     assert DEFAULT_MODEL.stat().st_size < 16 * 2**20
+
+
+def test_bundled_model_records_the_default_procedural_database():
+    loaded = load_model()
+    rec = loaded.database_record
+    recipe = json.loads(loaded.metadata["recipe"])["data"]
+    assert rec.kind == "procedural"
+    assert (rec.n_per_category, rec.seed, list(rec.categories)) == (
+        recipe["n_per_category"], recipe["database_seed"], recipe["categories"])
+    assert rec.checksum == loaded.metadata["database_checksum"] == loaded.model.database_checksum
+    # the record is the explicit "database" entry, and the JSON beside the weights says the same
+    assert json.loads(loaded.metadata["database"]) == rec.to_json()
+    assert json.loads((ASSETS / "default_model.json").read_text())["database"] == rec.to_json()
+    # ... and it describes the default database the pipeline used before the record existed
+    db = loaded.recorded_database()
+    assert db.path == default_database(n_per_category=rec.n_per_category, seed=rec.seed).path
 
 
 @pytest.mark.parametrize("category", ["chair", "table", "cabinet"])
@@ -36,8 +58,6 @@ def test_bundled_model_retrieves_the_right_category(bundled, category):
 
 
 def test_bundled_model_deforms_towards_partial_scans(bundled):
-    from scan2cad_jrd.geometry.chamfer import chamfer_distance
-
     model, db, positions, index = bundled
     shapes = generate_many(["chair", "table"], 4, seed=710_000)
     targets = make_targets(shapes, TargetConfig(n_points=1024, partial_fraction=1.0), seed=6)

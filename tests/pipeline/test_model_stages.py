@@ -24,8 +24,8 @@ from scan2cad_jrd.geometry.canonical import fit_normalization  # noqa: E402
 from scan2cad_jrd.pipeline.artifacts import read_cloud, read_results  # noqa: E402
 from scan2cad_jrd.pipeline.executors import SerialExecutor  # noqa: E402
 from scan2cad_jrd.pipeline.runner import RunOptions, run_batch  # noqa: E402
-from scan2cad_jrd.pipeline.stages.model_fit import (ModelFitScorer, load_model, object_targets,  # noqa: E402
-                                                    resample_points, retrieve_top)
+from scan2cad_jrd.models.fitting import ModelFitScorer, object_targets, resample_points, retrieve_top  # noqa: E402
+from scan2cad_jrd.models.loading import load_model  # noqa: E402
 
 STAGES = ["read", "instances", "canonicalise", "retrieve_deform", "pose", "refine"]
 

@@ -1,6 +1,7 @@
 """Stage ``export``: every object's deformed source meshes in the scan frame, and result.json.
 
-Reads the latest upstream ``results`` (refine > pose > retrieve_deform) and the source database;
+Reads the latest upstream ``results`` (refine > pose > retrieve_deform) and the run's source
+database (``--db``, else the one the model records: :mod:`scan2cad_jrd.pipeline.stages.sources`);
 writes per object ``objects/<NN>_<source>/parts.glb, mesh.ply, mesh.obj, object.json``, the
 scan's ``scene.glb`` and ``result.json`` (published to ``OUT/<item>/result.json``).
 """
@@ -16,8 +17,8 @@ import numpy as np
 from scan2cad_jrd.errors import StageError
 from scan2cad_jrd.io.atomic import write_json_atomic
 from scan2cad_jrd.pipeline.artifacts import read_results
-from scan2cad_jrd.pipeline.resources import open_source_database
 from scan2cad_jrd.pipeline.stage import Stage, StageInputs, StageResult
+from scan2cad_jrd.pipeline.stages.sources import run_database
 
 _SAFE = re.compile(r"[^A-Za-z0-9._-]+")
 
@@ -45,16 +46,16 @@ def object_folder_name(instance: int, source_id: str) -> str:
 class ExportStage(Stage):
     """Export meshes and results (see the module docstring).
 
-    ``database_loader`` (a module-level function ``path or None -> database with .get(id)``) is a
-    class attribute so a subclass can serve sources from elsewhere.
+    ``database_loader`` (None: the run's database; or a module-level function ``path or None ->
+    database with .get(id)``) is a class attribute so a subclass can serve sources from elsewhere.
     """
 
     name = "export"
     version = 1
     Config = ExportConfig
-    resources = ("database",)
+    resources = ("database", "model")
     publishes = {"result": "result.json"}
-    database_loader: ClassVar[Callable[[Optional[Path]], object]] = staticmethod(open_source_database)
+    database_loader: ClassVar[Optional[Callable[[Optional[Path]], object]]] = None
 
     def run(self, inputs: StageInputs, config: ExportConfig, workspace) -> StageResult:
         # heavy imports (torch, trimesh, pymeshlab) at run time keep default_registry() light
@@ -66,7 +67,7 @@ class ExportStage(Stage):
         entries = read_results(results_path)
         if not entries:
             raise StageError(self.name, f"stage '{from_stage}' found no objects", item=inputs.item.name)
-        db = inputs.resources.load("database", type(self).database_loader)
+        db = run_database(inputs.resources, type(self).database_loader)
         records, scene_objects = [], []
         outputs = {}
         for e in entries:

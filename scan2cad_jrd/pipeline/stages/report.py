@@ -14,9 +14,9 @@ import numpy as np
 from scan2cad_jrd.errors import StageError
 from scan2cad_jrd.io.atomic import write_json_atomic
 from scan2cad_jrd.pipeline.artifacts import read_results
-from scan2cad_jrd.pipeline.resources import open_source_database
 from scan2cad_jrd.pipeline.stage import Stage, StageInputs, StageResult
 from scan2cad_jrd.pipeline.stages.export import object_folder_name
+from scan2cad_jrd.pipeline.stages.sources import run_database
 
 
 @dataclass(frozen=True)
@@ -37,9 +37,9 @@ class ReportStage(Stage):
     name = "report"
     version = 1
     Config = ReportConfig
-    resources = ("database",)
+    resources = ("database", "model")
     publishes = {"previews": "previews.json"}
-    database_loader: ClassVar[Callable[[Optional[Path]], object]] = staticmethod(open_source_database)
+    database_loader: ClassVar[Optional[Callable[[Optional[Path]], object]]] = None
 
     def run(self, inputs: StageInputs, config: ReportConfig, workspace) -> StageResult:
         # heavy imports (torch, open3d) at run time keep default_registry() light
@@ -51,7 +51,7 @@ class ReportStage(Stage):
         entries = read_results(results_path)
         if not entries:
             raise StageError(self.name, "no objects to preview", item=inputs.item.name)
-        db = inputs.resources.load("database", type(self).database_loader)
+        db = run_database(inputs.resources, type(self).database_loader)
         (workspace.dir / "previews").mkdir()
         previews, outputs = {}, {}
         for e in entries:

@@ -1,0 +1,397 @@
+"""Fitting scanned objects with the jointly trained model: the inference API below the pipeline.
+
+One object (or a list of them) in, :class:`~scan2cad_jrd.structures.ObjectResult` out, with the
+model and the database loaded once (:class:`Fitter`)::
+
+    fitter = Fitter.from_files()                      # bundled model + the database it records
+    result = fitter.fit(points)                       # (K, 3) scan-frame points, Z up
+    results = fitter.fit_many([FitObject.from_points(p, gravity_from_scan) for p in objects])
+
+An object (:class:`FitObject`) is its points in the scan frame and its canonical frame at yaw 0
+(gravity up, bounding-box centre at 0, unit diagonal: :func:`~scan2cad_jrd.frontend.objects.canonicalize`).
+The steps, each usable alone (the pipeline runs them as the stages ``retrieve_deform``, ``pose``
+and ``refine``):
+
+* :meth:`Fitter.retrieve_deform` — the object's canonical points (seeded resample to ``n_points``,
+  its own stream per instance) → the top-``k`` sources by the retrieval space's egocentric distance
+  (restricted to the category hint's sources when the database has that category) → the top-1
+  deformed by the deformation network. Objects are batched.
+* :meth:`Fitter.pose` — per object, yaw hypotheses (a uniform circle plus the footprint's principal
+  axes, :mod:`scan2cad_jrd.frontend.yaw`) scored, batched over the hypotheses, by the one-sided
+  chamfer scan → deformed top-1 after retrieving and deforming for each (:class:`ModelFitScorer`);
+  the best is kept (ties between symmetric views go to the smallest turn) and the object is
+  retrieved and deformed again in it.
+* :meth:`Fitter.refine` — direct optimisation of the part boxes from the network's output
+  (``config.refine``, a :class:`~scan2cad_jrd.geometry.direct_optimization.DOConfig`; one-sided for
+  partial scans); the result keeps the network's boxes when DO does not improve the fit.
+
+:meth:`Fitter.fit_many` chains them: pose (or retrieve_deform when ``config.yaw`` is None), then
+refine when ``config.refine`` is set. Fit figures are in the canonical frame (unit bounding-box
+diagonal of the scanned object): ``retrieval_distance`` (squared egocentric distance of the chosen
+source), ``chamfer_scan_to_deformed`` (mean squared distance scan point → deformed source samples),
+plus ``yaw_*`` after pose and ``chamfer_scan_to_deformed_network`` / ``refine_steps`` after refine.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Dict, List, NamedTuple, Optional, Sequence, Union
+
+import numpy as np
+import torch
+
+from scan2cad_jrd.database.store import SourceDatabase
+from scan2cad_jrd.errors import InputError, PathLike
+from scan2cad_jrd.frontend.objects import canonicalize
+from scan2cad_jrd.frontend.yaw import YawConfig, YawResult, estimate_yaw
+from scan2cad_jrd.geometry.chamfer import one_sided_chamfer
+from scan2cad_jrd.geometry.deform import deform_samples, take_sources
+from scan2cad_jrd.geometry.direct_optimization import DOConfig, direct_optimize
+from scan2cad_jrd.models.inference import deform, retrieve
+from scan2cad_jrd.models.loading import LoadedModel, PreparedSources, load_model
+from scan2cad_jrd.structures import ObjectResult
+from scan2cad_jrd.structures._checks import as_array
+
+logger = logging.getLogger(__name__)
+
+
+# --------------------------------------------------------------------------------------------- inputs
+
+
+@dataclass(frozen=True, eq=False)
+class FitObject:
+    """One scanned object.
+
+    points : (K, 3) float64 its points in the scan frame (K >= 3, finite);
+    world_from_object : (4, 4) float64 its canonical frame at yaw 0 → scan frame (gravity-aligned,
+        see :meth:`from_points`);
+    instance : its id (seeds its own resampling stream, so an object's fit does not depend on the others);
+    category : a category hint (retrieval is restricted to that category's sources when the
+        database has it and ``use_category_hints`` is set), or None.
+    """
+
+    points: np.ndarray
+    world_from_object: np.ndarray
+    instance: int = 0
+    category: Optional[str] = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "points", _object_points(self.points, self.instance))
+        object.__setattr__(self, "world_from_object", as_array("world_from_object", self.world_from_object,
+                                                               np.float64, (4, 4)))
+
+    @classmethod
+    def from_points(cls, points: np.ndarray, gravity_from_scan: Optional[np.ndarray] = None, instance: int = 0,
+                    category: Optional[str] = None) -> "FitObject":
+        """The object of ``points`` (K, 3, scan frame) with its canonical frame at yaw 0;
+        ``gravity_from_scan`` (4, 4): scan → gravity frame (Z up; default identity: the scan's Z is up)."""
+        pts = _object_points(points, instance)
+        try:
+            obj = canonicalize(pts, gravity_from_scan, 0.0)
+        except ValueError as e:  # all points coincide
+            raise InputError(f"object {instance}: {e}") from e
+        return cls(pts, obj.world_from_canonical, int(instance), category)
+
+    def canonical_points(self, world_from_object: Optional[np.ndarray] = None) -> np.ndarray:
+        """(K, 3) float64 the points in the object frame ``world_from_object`` (default its own)."""
+        m = np.linalg.inv(np.asarray(self.world_from_object if world_from_object is None else world_from_object,
+                                     np.float64))
+        return self.points @ m[:3, :3].T + m[:3, 3]
+
+
+ObjectLike = Union[FitObject, np.ndarray]
+
+
+def _object_points(points: np.ndarray, instance: int) -> np.ndarray:
+    """(K, 3) float64 validated object points (InputError: not (K, 3), not finite, fewer than 3)."""
+    try:
+        pts = as_array("points", points, np.float64, (None, 3))
+    except ValueError as e:
+        raise InputError(f"object {instance}: {e}") from e
+    if len(pts) < 3:
+        raise InputError(f"object {instance}: an object needs at least 3 points, got {len(pts)}")
+    return pts
+
+
+def as_fit_objects(objects: Sequence[ObjectLike]) -> List[FitObject]:
+    """:class:`FitObject` s of ``objects`` (a bare (K, 3) array becomes :meth:`FitObject.from_points`
+    with identity gravity and its list position as instance)."""
+    return [o if isinstance(o, FitObject) else FitObject.from_points(o, instance=i) for i, o in enumerate(objects)]
+
+
+# --------------------------------------------------------------------------------------------- config
+
+
+@dataclass(frozen=True)
+class FittingConfig:
+    """How objects are fitted.
+
+    k : sources retrieved per object (the best is deformed, the others recorded as runners-up);
+    n_points : points per object fed to the model (and fitted by refine; seeded resample);
+    seed : resampling seed; use_category_hints : retrieve only among the sources of an object's
+        category hint, when the database has that category;
+    yaw : the yaw search of :meth:`Fitter.pose` (None: :meth:`Fitter.fit_many` keeps the given frame);
+    refine : the direct optimisation of :meth:`Fitter.refine` (None, the default: the network's
+        output; use ``one_sided=True`` for partial scans).
+    """
+
+    k: int = 5
+    n_points: int = 1024
+    seed: int = 0
+    use_category_hints: bool = True
+    yaw: Optional[YawConfig] = field(default_factory=YawConfig)
+    refine: Optional[DOConfig] = None
+
+    def __post_init__(self) -> None:
+        if self.k < 1 or self.n_points < 16:
+            raise ValueError(f"k must be >= 1 and n_points >= 16, got {self.k}, {self.n_points}")
+
+
+# ----------------------------------------------------------------------------------- batched helpers
+
+
+def resample_points(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3) float32: a seeded subset of ``points`` (K, 3) without repeats when K >= n, else all of
+    them plus repeats drawn at random."""
+    k = len(points)
+    if k >= n:
+        idx = np.sort(rng.choice(k, n, replace=False))
+    else:
+        idx = np.concatenate([np.arange(k), rng.choice(k, n - k, replace=True)])
+    return np.ascontiguousarray(points[idx], dtype=np.float32)
+
+
+def object_targets(canonical: Sequence[np.ndarray], instances: Sequence[int], n: int, seed: int) -> np.ndarray:
+    """(T, n, 3) float32 model inputs: each object's canonical points (K_t, 3) resampled to ``n``
+    with its own stream ``(seed, instance)`` (so an object's input does not depend on the others)."""
+    return np.stack([resample_points(np.asarray(c, np.float64), n, np.random.default_rng([seed, int(i) & 0x7FFFFFFF]))
+                     for c, i in zip(canonical, instances)])
+
+
+class Fit(NamedTuple):
+    """Retrieval + deformation of T targets.
+
+    ids : (T, k) int64 model source indices, best first (-1: padding, see :func:`retrieve_top`);
+    distance2 : (T, k) float32 their squared egocentric distances; params, raw : (T, P, 6) float32 of
+    the top-1 (padded parts past each source's own); deformed : (T, S, 3) float32 deformed top-1
+    samples; scan_to_deformed : (T,) float64 one-sided chamfer target → deformed.
+    """
+
+    ids: np.ndarray
+    distance2: np.ndarray
+    params: np.ndarray
+    raw: np.ndarray
+    deformed: np.ndarray
+    scan_to_deformed: np.ndarray
+
+
+def allowed_sources(prep: PreparedSources, hints: Sequence[Optional[str]]) -> Optional[np.ndarray]:
+    """(T, N) bool: for a target with a category hint, the sources of that category (all when the
+    hint names no source's category); None when no target has a usable hint."""
+    cats = np.array(prep.categories)
+    rows, any_hint = [], False
+    for h in hints:
+        mask = cats == h if h else np.zeros(len(cats), bool)
+        if mask.any():
+            any_hint = True
+        else:
+            mask = np.ones(len(cats), bool)
+        rows.append(mask)
+    return np.stack(rows) if any_hint else None
+
+
+def retrieve_top(loaded: LoadedModel, prep: PreparedSources, targets: np.ndarray, k: int,
+                 allowed: Optional[np.ndarray] = None):
+    """``(ids (T, k) int64, distance2 (T, k) float32)``: the ``k`` nearest sources of each target
+    (targets (T, N, 3) canonical), nearest first, restricted to ``allowed`` (T, N_sources) bool
+    when given; a row with fewer than ``k`` allowed sources is padded with id -1 (distance inf)."""
+    n_src = len(prep.source_ids)
+    if allowed is None:
+        r = retrieve(loaded.model, prep.index, torch.from_numpy(targets), k=min(k, n_src))
+        return r.ids.numpy(), r.distance2.numpy()
+    r = retrieve(loaded.model, prep.index, torch.from_numpy(targets), k=n_src)
+    ids, d2 = r.ids.numpy(), r.distance2.numpy()
+    ok = np.take_along_axis(allowed, ids, axis=1)
+    # stable: the allowed sources first, in distance order; the others become padding
+    order = np.argsort(~ok, axis=1, kind="stable")[:, :min(k, n_src)]
+    keep = np.take_along_axis(ok, order, 1)
+    ids = np.where(keep, np.take_along_axis(ids, order, 1), -1)
+    return ids, np.where(keep, np.take_along_axis(d2, order, 1), np.inf).astype(np.float32)
+
+
+def fit_targets(loaded: LoadedModel, prep: PreparedSources, targets: np.ndarray, k: int,
+                allowed: Optional[np.ndarray] = None) -> Fit:
+    """Retrieve the top-``k`` sources of each target (T, N, 3) and deform the top-1 towards it."""
+    ids, d2 = retrieve_top(loaded, prep, targets, k, allowed)
+    t = torch.from_numpy(targets)
+    d = deform(loaded.model, prep.index, t, torch.from_numpy(ids[:, 0]))
+    with torch.no_grad():
+        fid = one_sided_chamfer(t, d.deformed).double().numpy()
+    return Fit(ids, d2, d.params.numpy(), d.raw.numpy(), d.deformed.numpy(), fid)
+
+
+def object_result(prep: PreparedSources, fit: Fit, t: int, world_from_object: np.ndarray, instance: int,
+                  extra_fit: Optional[Dict[str, float]] = None, params: Optional[np.ndarray] = None) -> ObjectResult:
+    """The :class:`ObjectResult` of target ``t`` of ``fit`` (``params`` (P, 6) overrides the network's)."""
+    j = int(fit.ids[t, 0])
+    p = fit.params[t] if params is None else params
+    figures = {"retrieval_distance": float(fit.distance2[t, 0]),
+               "chamfer_scan_to_deformed": float(fit.scan_to_deformed[t])}
+    figures.update(extra_fit or {})
+    return ObjectResult(source_id=prep.source_ids[j], category=prep.categories[j],
+                        part_parameters=np.asarray(p[: int(prep.n_parts[j])], np.float64),
+                        world_from_object=np.asarray(world_from_object, np.float64), fit=figures,
+                        runners_up=[prep.source_ids[int(i)] for i in fit.ids[t, 1:] if i >= 0],
+                        instance_id=int(instance))
+
+
+class ModelFitScorer:
+    """Yaw scorer (:class:`~scan2cad_jrd.frontend.yaw.YawScorer`): one-sided chamfer of each
+    candidate (H, N, 3) to its retrieved and deformed top-1 (lower is better); ``allowed``
+    (N_sources,) bool restricts the retrieval to a category."""
+
+    def __init__(self, loaded: LoadedModel, prep: PreparedSources, allowed: Optional[np.ndarray] = None):
+        self.loaded = loaded
+        self.prep = prep
+        self.allowed = allowed
+
+    def score(self, candidates: np.ndarray) -> np.ndarray:
+        c = np.ascontiguousarray(candidates, np.float32)
+        if c.ndim != 3 or c.shape[2] != 3:
+            raise ValueError(f"candidates must have shape (H, N, 3), got {c.shape}")
+        allowed = None if self.allowed is None else np.broadcast_to(self.allowed, (len(c), len(self.allowed)))
+        return fit_targets(self.loaded, self.prep, c, 1, allowed).scan_to_deformed
+
+
+# --------------------------------------------------------------------------------------------- fitter
+
+
+class Fitter:
+    """Fits objects with one loaded model and one database (see the module docstring).
+
+    model : the :class:`~scan2cad_jrd.models.loading.LoadedModel`; database : the source database
+    (it must hold the model's sources: InputError naming the model file otherwise); config : how.
+    """
+
+    def __init__(self, model: LoadedModel, database: SourceDatabase, config: FittingConfig = FittingConfig()):
+        if not isinstance(config, FittingConfig):
+            raise InputError(f"config must be a FittingConfig, got {type(config).__name__}")
+        self.model = model
+        self.database = database
+        self.config = config
+        self.sources = model.prepared(database)
+
+    @classmethod
+    def from_files(cls, model: Optional[PathLike] = None, database: Optional[SourceDatabase] = None,
+                   config: FittingConfig = FittingConfig(), cache_dir: Optional[PathLike] = None) -> "Fitter":
+        """A fitter of the model file ``model`` (None: the bundled one) and ``database`` (None: the
+        database the model records, rebuilt or found; ``cache_dir`` for a rebuild)."""
+        loaded = load_model(model)
+        db = database if database is not None else loaded.recorded_database(cache_dir)
+        return cls(loaded, db, config)
+
+    # -- steps
+
+    def _allowed(self, hints: Sequence[Optional[str]]) -> Optional[np.ndarray]:
+        return allowed_sources(self.sources, hints) if self.config.use_category_hints else None
+
+    def _targets(self, canonical: Sequence[np.ndarray], objects: Sequence[FitObject]) -> np.ndarray:
+        return object_targets(canonical, [o.instance for o in objects], self.config.n_points, self.config.seed)
+
+    def retrieve_deform(self, objects: Sequence[ObjectLike]) -> List[ObjectResult]:
+        """Retrieve the top-k sources and deform the best for every object, in its given frame."""
+        objs = as_fit_objects(objects)
+        if not objs:
+            return []
+        targets = self._targets([o.canonical_points() for o in objs], objs)
+        fit = fit_targets(self.model, self.sources, targets, self.config.k, self._allowed([o.category for o in objs]))
+        return [object_result(self.sources, fit, t, o.world_from_object, o.instance) for t, o in enumerate(objs)]
+
+    def estimate_yaws(self, objects: Sequence[FitObject], allowed: Optional[np.ndarray] = None) -> List[YawResult]:
+        """Per object, the yaw (about its canonical Z) whose retrieved and deformed top-1 fits best."""
+        yaw_config = self.config.yaw if self.config.yaw is not None else YawConfig()
+        out = []
+        for t, o in enumerate(objects):
+            # the canonical frame at yaw 0 is gravity-aligned (a similarity of the gravity frame), so
+            # turning about its Z and renormalising equals turning in the gravity frame
+            scorer = ModelFitScorer(self.model, self.sources, None if allowed is None else allowed[t])
+            out.append(estimate_yaw(o.canonical_points(), scorer, yaw_config))
+        return out
+
+    def pose(self, objects: Sequence[ObjectLike]) -> List[ObjectResult]:
+        """Choose each object's yaw by the fit of its retrieved and deformed source, then retrieve
+        and deform in that pose (``config.yaw``; its defaults when None)."""
+        objs = as_fit_objects(objects)
+        if not objs:
+            return []
+        allowed = self._allowed([o.category for o in objs])
+        yaws = self.estimate_yaws(objs, allowed)
+        canon, frames = [], []
+        for o, yr in zip(objs, yaws):
+            c = canonicalize(o.points, np.linalg.inv(o.world_from_object), yr.yaw)
+            canon.append(c.points_canonical)
+            frames.append(c.world_from_canonical)
+        fit = fit_targets(self.model, self.sources, self._targets(canon, objs), self.config.k, allowed)
+        results = []
+        for t, (o, yr) in enumerate(zip(objs, yaws)):
+            extra = {"yaw_deg": float(np.degrees(yr.yaw)), "yaw_ambiguous": float(yr.ambiguous),
+                     "yaw_best_score": float(yr.scores[yr.best_index]), "yaw_hypotheses": float(len(yr.hypotheses))}
+            results.append(object_result(self.sources, fit, t, frames[t], o.instance, extra))
+        return results
+
+    def refine(self, objects: Sequence[ObjectLike], results: Sequence[ObjectResult]) -> List[ObjectResult]:
+        """Direct optimisation (``config.refine``; InputError when None) of each result's part boxes
+        towards its object's points (taken in the result's frame), started from the network's
+        output; a result keeps the network's boxes when DO does not lower the one-sided chamfer."""
+        do = self.config.refine
+        if do is None:
+            raise InputError("refine needs config.refine (a DOConfig)")
+        objs = as_fit_objects(objects)
+        if len(objs) != len(results):
+            raise InputError(f"refine got {len(objs)} objects and {len(results)} results")
+        if not objs:
+            return []
+        unknown = [r.source_id for r in results if r.source_id not in self.sources.by_id]
+        if unknown:
+            raise InputError(f"sources {unknown[:3]} are not sources of the model", self.model.path)
+        ids = torch.tensor([self.sources.by_id[r.source_id] for r in results], dtype=torch.int64)
+        canon = [o.canonical_points(r.world_from_object) for o, r in zip(objs, results)]
+        targets = torch.from_numpy(self._targets(canon, objs))
+        net = deform(self.model.model, self.sources.index, targets, ids)
+        batch = take_sources(self.sources.index.batch, ids, trim=False)
+        res = direct_optimize(batch, targets, do, init_raw=net.raw * (self.model.alpha / do.alpha))
+        with torch.no_grad():
+            before = one_sided_chamfer(targets, net.deformed).double().numpy()
+            after = one_sided_chamfer(targets, deform_samples(batch, res.params)).double().numpy()
+        out = []
+        for t, (o, r) in enumerate(zip(objs, results)):
+            better = after[t] <= before[t]
+            params = res.params[t].numpy() if better else net.params[t].numpy()
+            n = int(self.sources.n_parts[int(ids[t])])
+            fit = dict(r.fit)
+            fit.update({"chamfer_scan_to_deformed_network": float(before[t]),
+                        "chamfer_scan_to_deformed": float(after[t] if better else before[t]),
+                        "refine_steps": float(res.steps_run[t])})
+            out.append(ObjectResult(source_id=r.source_id, part_parameters=np.asarray(params[:n], np.float64),
+                                    world_from_object=r.world_from_object, category=r.category, fit=fit,
+                                    runners_up=list(r.runners_up), instance_id=o.instance))
+        return out
+
+    # -- the chain
+
+    def fit_many(self, objects: Sequence[ObjectLike]) -> List[ObjectResult]:
+        """Fit every object: pose (retrieve_deform when ``config.yaw`` is None), then refine when
+        ``config.refine`` is set."""
+        objs = as_fit_objects(objects)
+        results = self.pose(objs) if self.config.yaw is not None else self.retrieve_deform(objs)
+        if self.config.refine is not None:
+            results = self.refine(objs, results)
+        return results
+
+    def fit(self, obj: ObjectLike) -> ObjectResult:
+        """Fit one object (a :class:`FitObject`, or (K, 3) scan-frame points with Z up)."""
+        return self.fit_many([obj])[0]
+
+
+__all__ = ["FitObject", "as_fit_objects", "FittingConfig", "resample_points", "object_targets", "Fit",
+           "allowed_sources", "retrieve_top", "fit_targets", "object_result", "ModelFitScorer", "Fitter"]

@@ -1,0 +1,121 @@
+"""The one model loader: a saved joint model, ready for inference, and its sources per database.
+
+* :func:`load_model` — the model file (default: the bundled one) in eval mode, with its metadata
+  and the record of the database it was trained with. Used by the pipeline (once per worker
+  process, as the ``model`` resource), :class:`~scan2cad_jrd.models.fitting.Fitter`, ``scan2cad
+  eval`` and the benchmarks.
+* :meth:`LoadedModel.recorded_database` — that database, rebuilt or found
+  (:mod:`scan2cad_jrd.models.database_record`): what a run uses when no ``--db`` is given.
+* :meth:`LoadedModel.prepared` — a database's sources in the model's order, ready for retrieval and
+  deformation (:class:`PreparedSources`), built on first use and kept for the life of the object.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, NamedTuple, Optional, Tuple
+
+import numpy as np
+
+from scan2cad_jrd.database.store import SourceDatabase
+from scan2cad_jrd.errors import InputError, PathLike
+from scan2cad_jrd.models.database_record import DatabaseRecord, open_recorded_database, record_from_metadata
+from scan2cad_jrd.models.default import default_model_path
+from scan2cad_jrd.models.inference import SourceIndex
+from scan2cad_jrd.models.joint_model import JointModel, load_joint_model, model_source_indices, read_joint_metadata
+
+logger = logging.getLogger(__name__)
+
+
+class PreparedSources(NamedTuple):
+    """A database's sources in the model's order, ready for inference.
+
+    index : :class:`~scan2cad_jrd.models.inference.SourceIndex` (retrieval centres computed);
+    positions : (N,) database position of each model source; source_ids, categories : per model source;
+    n_parts : (N,) int64 part counts; by_id : source id → model source index.
+    """
+
+    index: SourceIndex
+    positions: List[int]
+    source_ids: List[str]
+    categories: List[str]
+    n_parts: np.ndarray
+    by_id: Dict[str, int]
+
+
+@dataclass
+class LoadedModel:
+    """A :class:`~scan2cad_jrd.models.joint_model.JointModel` loaded once (eval mode), its file and
+    metadata, and the sources prepared for it per database (built on first use)."""
+
+    model: JointModel
+    path: Path
+    metadata: Dict[str, str] = field(default_factory=dict, repr=False)
+    _prepared: Dict[Tuple[str, str], PreparedSources] = field(default_factory=dict, repr=False)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    @property
+    def alpha(self) -> float:
+        """The network's raw-output scale α."""
+        return float(self.model.deformation.alpha)
+
+    @property
+    def database_record(self) -> DatabaseRecord:
+        """The record of the database the model was trained with (InputError when it has none)."""
+        return record_from_metadata(self.metadata, self.path)
+
+    def recorded_database(self, cache_dir: Optional[PathLike] = None) -> SourceDatabase:
+        """The database the model was trained with, rebuilt or found (InputError naming the model
+        file when it cannot be)."""
+        return open_recorded_database(self.database_record, self.path, cache_dir)
+
+    def prepared(self, database: SourceDatabase) -> PreparedSources:
+        """The model's sources from ``database`` (InputError naming the model file when the database
+        lacks them or their part counts differ)."""
+        key = (str(getattr(database, "path", "")), str(getattr(database, "checksum", "")))
+        with self._lock:
+            if key not in self._prepared:
+                self._prepared[key] = self._prepare(database)
+            return self._prepared[key]
+
+    def _prepare(self, database: SourceDatabase) -> PreparedSources:
+        try:
+            positions = model_source_indices(self.path, database)
+        except InputError as e:
+            raise InputError(f"{e.reason} (database {getattr(database, 'path', '?')}; pass the one the model "
+                             "was trained with as --db)", self.path) from e
+        geoms = database.geometries(positions)
+        index = SourceIndex.from_geometries(geoms, self.model.retrieval_config.n_points)
+        index.refresh_centers(self.model)
+        ids = database.ids
+        cats = database.categories
+        sids = [ids[p] for p in positions]
+        logger.info("prepared %d sources of %s for model %s", len(positions), getattr(database, "path", "?"),
+                    self.path.name)
+        return PreparedSources(index, list(positions), sids, [cats[p] for p in positions],
+                               np.array([g.n_parts for g in geoms], np.int64), {s: i for i, s in enumerate(sids)})
+
+
+def load_model(path: Optional[PathLike] = None, device: str = "cpu") -> LoadedModel:
+    """The model at ``path`` (None: the bundled default model), in eval mode on ``device``.
+
+    Raises InputError naming the file when it is missing, not a model file or its weights do not
+    match its architecture (nothing is unpickled).
+    """
+    p = Path(path) if path is not None else default_model_path()
+    meta = read_joint_metadata(p)
+    model = load_joint_model(p, device=device)
+    model.eval()
+    return LoadedModel(model=model, path=p, metadata=dict(meta))
+
+
+def recorded_database(model_path: Optional[PathLike]) -> SourceDatabase:
+    """The database the model at ``model_path`` (None: the bundled model) was trained with, from
+    the record in its metadata (a module-level loader for the pipeline's resource cache)."""
+    p = Path(model_path) if model_path is not None else default_model_path()
+    return open_recorded_database(record_from_metadata(read_joint_metadata(p), p), p)
+
+
+__all__ = ["PreparedSources", "LoadedModel", "load_model", "recorded_database"]

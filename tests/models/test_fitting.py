@@ -1,0 +1,294 @@
+"""The inference API (models.fitting.Fitter) and the database record of model files, on a small
+untrained model over a 3-source procedural database whose ids the default database lacks (seed 500).
+
+Known answers: the reported fit figures are recomputed with a KD-tree from the database geometry and
+the returned boxes; a batch fits each object as it fits alone; the record names its database and a
+run with ``--model`` and no ``--db`` uses that database, not the default one."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+from scipy.spatial import cKDTree
+
+from scan2cad_jrd.database.default import default_database
+from scan2cad_jrd.database.store import SourceDatabase
+from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.frontend.objects import canonicalize
+from scan2cad_jrd.geometry.direct_optimization import DOConfig
+from scan2cad_jrd.io.atomic import atomic_path
+from scan2cad_jrd.models.database_record import (DatabaseRecord, file_record, open_recorded_database,
+                                                 procedural_record, record_from_metadata, record_of_database)
+from scan2cad_jrd.models.deformation import DeformationConfig, n_parts_of
+from scan2cad_jrd.models.fitting import FitObject, Fitter, FittingConfig, object_targets
+from scan2cad_jrd.models.joint_model import JointModel, RetrievalConfig, read_database_record, save_joint_model
+from scan2cad_jrd.models.loading import load_model
+from scan2cad_jrd.pipeline.executors import SerialExecutor
+from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
+from scan2cad_jrd.synth.scanner import ScannerConfig
+from scan2cad_jrd.synth.scenes import generated_source, scan_object
+
+SEED = 500  # generator seeds the default database (seeds 0..99) does not use
+
+
+def _small_model(db: SourceDatabase) -> JointModel:
+    geoms = db.geometries()
+    widths = dict(encoder_widths=(16, 32, 64), encoder_head=(64,))
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        rc = RetrievalConfig(dim=32, n_points=256, **widths)
+        dc = DeformationConfig(n_parts=n_parts_of(geoms), target_dim=32, source_dim=32, part_dim=8,
+                               hidden=(64, 32), **widths)
+        return JointModel(rc, dc, db.checksum)
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    """(model file, database) — the model records its procedural database."""
+    tmp = tmp_path_factory.mktemp("fitting")
+    db = default_database(tmp / "cache", n_per_category=1, seed=SEED)
+    path = save_joint_model(tmp / "small.safetensors", _small_model(db), {"source_ids": json.dumps(db.ids)},
+                            database=db)
+    return path, db
+
+
+def _partial_scan(category: str, seed: int, yaw_deg: float, shift) -> np.ndarray:
+    """(K, 3) a virtual 2-view partial scan of a generated object, turned and moved (Z up)."""
+    src = generated_source(category, seed)
+    scan = scan_object(src, 2, ScannerConfig(width=96, height=72), seed=seed, floor=False)
+    pts = scan.points[(scan.instance == 0) & ~scan.outlier].astype(np.float64)
+    a = np.radians(yaw_deg)
+    rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+    return pts @ rot.T + np.asarray(shift, np.float64)
+
+
+@pytest.fixture(scope="module")
+def scans():
+    return [_partial_scan("chair", 900, 30.0, [1.0, 2.0, 0.0]), _partial_scan("table", 901, -60.0, [-2.0, 0.5, 0.0])]
+
+
+def _one_sided_reference(targets: np.ndarray, deformed: np.ndarray) -> float:
+    """Mean squared nearest distance targets (N, 3) -> deformed (S, 3), by a KD-tree (float64)."""
+    return float(np.mean(cKDTree(deformed.astype(np.float64)).query(targets.astype(np.float64))[0] ** 2))
+
+
+# ------------------------------------------------------------------------------------------- fitting
+
+
+def test_fit_figures_match_a_kdtree_recomputation(small, scans):
+    path, db = small
+    cfg = FittingConfig(k=3, n_points=256, seed=4)
+    fitter = Fitter(load_model(path), db, cfg)
+    objs = [FitObject.from_points(p, instance=i) for i, p in enumerate(scans)]
+    for obj, res in zip(objs, fitter.fit_many(objs)):
+        # the pose keeps gravity up and maps the object into a unit-diagonal canonical frame
+        canon = obj.canonical_points(res.world_from_object)
+        assert np.linalg.norm(np.ptp(canon, axis=0)) == pytest.approx(1.0, rel=1e-9)
+        np.testing.assert_allclose(res.world_from_object[2, :3] / np.linalg.norm(res.world_from_object[2, :3]),
+                                   [0, 0, 1], atol=1e-9)
+        assert res.source_id in db.ids and res.category == db.get(res.source_id).category
+        assert len(res.runners_up) == 2 and res.source_id not in res.runners_up
+        samples = _deform_ref(db.geometry(res.source_id), res.part_parameters)
+        target = object_targets([canon], [obj.instance], cfg.n_points, cfg.seed)[0]
+        assert res.fit["chamfer_scan_to_deformed"] == pytest.approx(_one_sided_reference(target, samples), rel=1e-4,
+                                                                    abs=1e-9)
+        assert res.fit["yaw_hypotheses"] >= 12 and -180.0 < res.fit["yaw_deg"] <= 180.0
+
+
+def _deform_ref(geom, params: np.ndarray) -> np.ndarray:
+    """(S, 3) deformed samples by the convention c' + h' * u, u = (x - c) / h in the default box
+    (a float64 numpy reference of geometry.deform)."""
+    d = np.asarray(geom.default_params, np.float64)
+    part = geom.sample_part
+    u = (geom.samples - d[part, :3]) / d[part, 3:]
+    return params[part, :3] + params[part, 3:] * u
+
+
+def test_a_batch_fits_each_object_as_it_fits_alone(small, scans):
+    path, db = small
+    fitter = Fitter(load_model(path), db, FittingConfig(k=2, n_points=128))
+    objs = [FitObject.from_points(p, instance=7 + i) for i, p in enumerate(scans)]
+    both = fitter.fit_many(objs)
+    alone = [fitter.fit(o) for o in objs]
+    for a, b in zip(both, alone):
+        assert a.source_id == b.source_id and a.runners_up == b.runners_up
+        np.testing.assert_allclose(a.part_parameters, b.part_parameters, rtol=1e-5, atol=1e-6)
+        np.testing.assert_array_equal(a.world_from_object, b.world_from_object)
+    # bare points are objects with identity gravity, numbered by their position
+    bare = fitter.fit_many(scans)
+    ref = fitter.fit_many([FitObject.from_points(p, instance=i) for i, p in enumerate(scans)])
+    assert [r.to_json() for r in bare] == [r.to_json() for r in ref]
+
+
+def test_steps_chain_into_fit_many(small, scans):
+    """fit_many == pose (yaw search) then refine; without yaw it is retrieve_deform in the given frame."""
+    path, db = small
+    loaded = load_model(path)
+    do = DOConfig(steps=15, one_sided=True)
+    obj = FitObject.from_points(scans[0], instance=3)
+    full = Fitter(loaded, db, FittingConfig(n_points=128, refine=do))
+    posed = full.pose([obj])
+    refined = full.refine([obj], posed)
+    assert [r.to_json() for r in full.fit_many([obj])] == [r.to_json() for r in refined]
+    f = refined[0].fit
+    assert f["chamfer_scan_to_deformed"] <= f["chamfer_scan_to_deformed_network"] + 1e-12
+    assert f["chamfer_scan_to_deformed_network"] == pytest.approx(posed[0].fit["chamfer_scan_to_deformed"], rel=1e-4)
+    no_yaw = Fitter(loaded, db, FittingConfig(n_points=128, yaw=None))
+    (r,) = no_yaw.fit_many([obj])
+    assert r.to_json() == no_yaw.retrieve_deform([obj])[0].to_json()
+    np.testing.assert_array_equal(r.world_from_object, obj.world_from_object)
+    assert "yaw_deg" not in r.fit
+
+
+def test_category_hints_restrict_retrieval(small, scans):
+    path, db = small
+    fitter = Fitter(load_model(path), db, FittingConfig(k=3, n_points=128, yaw=None))
+    for cat in ("chair", "table", "cabinet"):
+        (r,) = fitter.retrieve_deform([FitObject.from_points(scans[0], category=cat)])
+        assert r.category == cat and r.runners_up == []  # one source per category
+    off = Fitter(fitter.model, db, FittingConfig(k=3, n_points=128, yaw=None, use_category_hints=False))
+    (r,) = off.retrieve_deform([FitObject.from_points(scans[0], category="cabinet")])
+    assert len(r.runners_up) == 2
+
+
+def test_bad_inputs_are_input_errors(small):
+    path, db = small
+    fitter = Fitter(load_model(path), db, FittingConfig(n_points=64, yaw=None))
+    with pytest.raises(InputError, match="at least 3 points"):
+        fitter.fit(np.zeros((2, 3)))
+    with pytest.raises(InputError, match="NaN or inf"):
+        fitter.fit(np.array([[0, 0, 0], [1, 0, 0], [0, np.nan, 1.0]]))
+    with pytest.raises(InputError, match="object 0"):
+        fitter.fit(np.ones((10, 3)))  # all points coincide: no canonical frame
+    with pytest.raises(InputError, match="config.refine"):
+        fitter.refine([np.eye(3)], [])
+    with pytest.raises(InputError, match="FittingConfig"):
+        Fitter(fitter.model, db, {"k": 5})
+    assert fitter.fit_many([]) == []
+
+
+def test_a_database_without_the_models_sources_is_refused_naming_the_model(small, tmp_path):
+    path, _ = small
+    other = default_database(tmp_path / "cache", n_per_category=1, seed=SEED + 50)
+    with pytest.raises(InputError, match="--db") as e:
+        Fitter(load_model(path), other)
+    assert e.value.path == str(path)
+
+
+def test_from_files_uses_the_recorded_database(small, monkeypatch, tmp_path):
+    path, db = small
+    monkeypatch.setenv("SCAN2CAD_CACHE", str(tmp_path / "fresh"))  # the record is rebuilt here
+    fitter = Fitter.from_files(path, config=FittingConfig(n_points=64, yaw=None))
+    assert fitter.database.checksum == db.checksum and fitter.database.ids == db.ids
+    assert fitter.database.path.parent == tmp_path / "fresh" / "databases"
+
+
+# -------------------------------------------------------------------------------------------- record
+
+
+def test_record_of_a_database_round_trips_and_names_it(small, tmp_path):
+    path, db = small
+    rec = record_of_database(db)
+    assert rec == procedural_record(1, SEED, ("chair", "table", "cabinet"), db.checksum)
+    assert rec.id == f"procedural-chair+table+cabinet-1-seed{SEED}"
+    assert DatabaseRecord.from_json(json.loads(json.dumps(rec.to_json()))) == rec
+    assert read_database_record(path) == rec
+    rebuilt = open_recorded_database(rec, path, tmp_path / "cache")
+    assert rebuilt.checksum == db.checksum and rebuilt.ids == db.ids
+    with pytest.raises(ValueError, match="unknown database record keys"):
+        DatabaseRecord.from_json({**rec.to_json(), "extra": 1})
+    with pytest.raises(ValueError, match="kind"):
+        DatabaseRecord("x", "", "zip")
+
+
+def test_file_record_opens_the_file_or_one_beside_the_model(small, tmp_path):
+    path, db = small
+    moved = tmp_path / "models"
+    moved.mkdir()
+    copy = moved / "mine.h5"
+    copy.write_bytes(db.path.read_bytes())
+    rec = file_record(copy, db.checksum)
+    assert rec.kind == "file" and rec.id == "mine"
+    assert open_recorded_database(rec, path).path == copy
+    model = moved / "model.safetensors"
+    model.write_bytes(path.read_bytes())
+    gone = file_record(tmp_path / "elsewhere" / "mine.h5", db.checksum)
+    assert open_recorded_database(gone, model).path == copy  # found beside the model file
+    with pytest.raises(InputError, match="pass it as --db") as e:
+        open_recorded_database(gone, path)
+    assert e.value.path == str(path)
+
+
+def test_save_records_the_recipe_database_and_old_files_still_load(small, tmp_path):
+    path, db = small
+    model = load_model(path).model
+    recipe = {"data": {"n_per_category": 1, "database_seed": SEED}}
+    p = save_joint_model(tmp_path / "trained.safetensors", model,
+                         {"source_ids": json.dumps(db.ids), "recipe": json.dumps(recipe)})
+    assert read_database_record(p) == record_of_database(db)  # what `scan2cad train` writes
+    # a file written before the record existed: the recipe says which database
+    state = load_file(str(p))
+    meta = {k: v for k, v in load_model(p).metadata.items() if k != "database"}
+    old = tmp_path / "old.safetensors"
+    with atomic_path(old) as tmp:
+        save_file(state, str(tmp), metadata=meta)
+    assert record_from_metadata(meta, old) == record_of_database(db)
+    bare = {k: v for k, v in meta.items() if k != "recipe"}
+    with pytest.raises(InputError, match="does not record the database") as e:
+        record_from_metadata(bare, old)
+    assert e.value.path == str(old)
+    with pytest.raises(InputError, match="unreadable database record"):
+        record_from_metadata({**bare, "database": "{not json"}, old)
+
+
+# --------------------------------------------------------------------------- --model without --db
+
+
+def _objects_item(folder, points: np.ndarray):
+    folder.mkdir(parents=True)
+    np.save(folder / "chair.npy", points)
+    return folder
+
+
+def _pipeline(path):
+    path.write_text('[pipeline]\nname = "fit_test"\naccepts = ["objects"]\n'
+                    'stages = ["read", "instances", "canonicalise", "retrieve_deform", "export"]\n'
+                    '[stages.retrieve_deform]\nn_points = 128\n[stages.export]\nfit_samples = 500\nscene = false\n')
+    return path
+
+
+def test_run_with_model_and_no_db_uses_the_recorded_database(small, scans, tmp_path, monkeypatch):
+    """Before the record, a run with --model and no --db used the default database, which lacks
+    this model's sources (seed 500): the item failed."""
+    path, db = small
+    monkeypatch.setenv("SCAN2CAD_CACHE", str(tmp_path / "cache"))
+    inputs = _objects_item(tmp_path / "in" / "one_objects", scans[0])
+    res = run_batch([inputs], tmp_path / "out", pipeline=str(_pipeline(tmp_path / "p.toml")), executor=SerialExecutor(),
+                    options=RunOptions(progress=False, resources={"model": path, "database": None}))
+    assert res.ok, [s.error for s in res.statuses]
+    result = json.loads((tmp_path / "out" / "one_objects" / "result.json").read_text())
+    assert result["objects"][0]["source_id"] in db.ids
+    # only the recorded database was built, not the default one
+    built = sorted(p.name for p in (tmp_path / "cache" / "databases").glob("*.h5"))
+    assert built == [db.path.name]
+    # the same points through the library give the same result
+    canon = canonicalize(scans[0], None, 0.0)
+    (lib,) = Fitter(load_model(path), db, FittingConfig(n_points=128, yaw=None)).retrieve_deform(
+        [FitObject(scans[0], canon.world_from_canonical, 0)])
+    assert result["objects"][0]["source_id"] == lib.source_id
+
+
+def test_run_with_a_lost_recorded_database_fails_naming_the_model(small, scans, tmp_path):
+    path, db = small
+    model = tmp_path / "lost.safetensors"
+    save_joint_model(model, load_model(path).model, {"source_ids": json.dumps(db.ids)},
+                     database=file_record(tmp_path / "gone" / "db.h5", db.checksum))
+    inputs = _objects_item(tmp_path / "in" / "one_objects", scans[0])
+    res = run_batch([inputs], tmp_path / "out", pipeline=str(_pipeline(tmp_path / "p.toml")), executor=SerialExecutor(),
+                    options=RunOptions(progress=False, resources={"model": model, "database": None}))
+    err = res.statuses[0].error
+    assert err["stage"] == "retrieve_deform" and err["type"] == "InputError"
+    assert model.name in err["message"] and "--db" in err["message"] and "db.h5" in err["message"]
