@@ -1,6 +1,7 @@
 """Model stages (retrieve_deform, pose, refine) on known answers: an object that IS a database source,
 placed, turned or given a category hint; DO refinement and its switch; the model and database
-loaded once per worker; reruns and a changed model; a database the model was not trained on.
+loaded once per worker; reruns and a changed model; a database the model was not trained on; the
+library's Fitter (models.fitting) reproducing the stages on a partial scan.
 
 Uses the tiny model of tests/e2e/e2e_helpers.py (built once, kept in pytest's cache folder)."""
 from __future__ import annotations
@@ -20,12 +21,17 @@ from e2e_helpers import tiny_model_cached  # noqa: E402
 
 from scan2cad_jrd.database.default import default_database  # noqa: E402
 from scan2cad_jrd.database.store import SourceDatabase  # noqa: E402
+from scan2cad_jrd.frontend.yaw import YawConfig  # noqa: E402
 from scan2cad_jrd.geometry.canonical import fit_normalization  # noqa: E402
-from scan2cad_jrd.pipeline.artifacts import read_cloud, read_results  # noqa: E402
+from scan2cad_jrd.geometry.direct_optimization import DOConfig  # noqa: E402
+from scan2cad_jrd.models.fitting import (FitObject, Fitter, FittingConfig, ModelFitScorer,  # noqa: E402
+                                         object_targets, resample_points, retrieve_top)
+from scan2cad_jrd.models.loading import load_model  # noqa: E402
+from scan2cad_jrd.pipeline.artifacts import read_cloud, read_objects, read_results  # noqa: E402
 from scan2cad_jrd.pipeline.executors import SerialExecutor  # noqa: E402
 from scan2cad_jrd.pipeline.runner import RunOptions, run_batch  # noqa: E402
-from scan2cad_jrd.models.fitting import ModelFitScorer, object_targets, resample_points, retrieve_top  # noqa: E402
-from scan2cad_jrd.models.loading import load_model  # noqa: E402
+from scan2cad_jrd.synth.scanner import ScannerConfig  # noqa: E402
+from scan2cad_jrd.synth.scenes import generated_source, scan_object  # noqa: E402
 
 STAGES = ["read", "instances", "canonicalise", "retrieve_deform", "pose", "refine"]
 
@@ -250,3 +256,41 @@ def test_two_worker_processes_load_the_model_once_each(tiny, batch, tmp_path):
     db_loads = re.findall(r" (\d+) INFO scan2cad_jrd\.pipeline\.resources: loading database from", log)
     assert 1 <= len(model_loads) <= 2 and len(set(model_loads)) == len(model_loads)  # once per process
     assert sorted(db_loads) == sorted(model_loads)
+
+
+def test_fitter_gives_what_the_stages_give_on_a_partial_scan(tiny, tmp_path):
+    """A virtual partial scan of an unseen chair and table, turned and moved: the library's Fitter
+    on the same points reproduces each model stage's results.json (retrieve_deform, pose, refine)."""
+    files, db, _ = tiny
+    inputs = tmp_path / "inputs"
+    raw = {}
+    for i, (cat, deg) in enumerate((("chair", 40.0), ("table", -110.0))):
+        scan = scan_object(generated_source(cat, 950 + i), 2, ScannerConfig(width=128, height=96), seed=i, floor=False)
+        pts = _place(scan.points[(scan.instance == 0) & ~scan.outlier].astype(np.float64), 1.0, deg, [i, 1.5, 0.0])
+        folder = inputs / f"{cat}_objects"
+        folder.mkdir(parents=True)
+        np.save(folder / f"{cat}.npy", pts)
+        raw[folder.name] = pts
+    settings = {"retrieve_deform": {"k": 3}, "pose": {"k": 3, "n_hypotheses": 8},
+                "refine": {"enabled": True, "steps": 30, "n_points": 512, "seed": 3}}
+    pipe = write_pipeline(tmp_path / "p.toml", STAGES, settings, accepts=("objects",))
+    res = run_batch([inputs], tmp_path / "out", pipeline=pipe, executor=SerialExecutor(),
+                    options=RunOptions(progress=False, resources=files.resources()))
+    assert res.ok, [s.error for s in res.statuses]
+    loaded = load_model(files.model)
+    rd = Fitter(loaded, db, FittingConfig(k=3, yaw=None))
+    pose = Fitter(loaded, db, FittingConfig(k=3, yaw=YawConfig(n_hypotheses=8)))
+    refine = Fitter(loaded, db, FittingConfig(n_points=512, seed=3, yaw=None,
+                                              refine=DOConfig(steps=30, lr=5e-3, one_sided=True)))
+    for item, pts in raw.items():
+        (obj_entry,) = read_objects(tmp_path / "out" / item / "03_canonicalise" / "objects.json")
+        obj = FitObject(read_cloud(tmp_path / "out" / item / obj_entry.points).points, obj_entry.world_from_object,
+                        obj_entry.instance)
+        staged = {s: _results(tmp_path / "out", item, s)[0].result.to_json()
+                  for s in ("04_retrieve_deform", "05_pose", "06_refine")}
+        assert rd.retrieve_deform([obj])[0].to_json() == staged["04_retrieve_deform"]
+        posed = pose.pose([obj])
+        assert posed[0].to_json() == staged["05_pose"]
+        assert refine.refine([obj], posed)[0].to_json() == staged["06_refine"]
+        # from the raw points: the canonical frame of the canonicalise stage, the same fit
+        np.testing.assert_allclose(FitObject.from_points(pts).world_from_object, obj.world_from_object, atol=1e-12)
