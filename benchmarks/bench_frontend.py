@@ -10,7 +10,10 @@ z forward; automatic hint). Measured against the scanner's ground truth: outlier
 points, where the outlier tests run), floor normal error, instance precision / recall at IoU 0.5 and
 the merge rate (with and without the split pass), yaw with the reference template scorer, and stage
 timings on a ~300k-point scan. The real scans (camera frame, NaN holes) go through denoise, support
-and segmentation; their instances are rendered by an orthographic z-buffered splat.
+and segmentation; their instances are rendered by an orthographic z-buffered splat. Every scan goes
+through the steps of the one front-end chain (``frontend.process``: ``denoise_step``,
+``support_step``, ``segment_step``, ``canonicalise_step``), as ``process_scan`` and the pipeline's
+stages run them; the benchmark's scans are in metres (``units = "m"``).
 """
 from __future__ import annotations
 
@@ -23,23 +26,25 @@ import statistics
 import sys
 import time
 import tracemalloc
+from dataclasses import replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from scan2cad_jrd.frontend import (
+    CanonicaliseStepConfig,
     DenoiseConfig,
-    SegmentConfig,
-    SupportConfig,
+    DenoiseStepConfig,
+    SegmentStepConfig,
+    SupportStepConfig,
     TemplateChamferScorer,
-    canonicalize,
+    canonicalise_step,
     denoise,
+    denoise_step,
     estimate_yaw,
-    find_support,
-    remove_support,
-    resolve_units,
-    segment_instances,
-    to_metres,
+    segment_step,
+    support_step,
     voxel_representatives,
 )
 from scan2cad_jrd.frontend.objects import apply_transform
@@ -53,13 +58,35 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "frontend.md"
 IMAGES = ROOT / "docs" / "images"
 
-ROOM_DENOISE = DenoiseConfig(voxel_size=0.01)
-ROOM_SUPPORT_WORLD = SupportConfig(up_hint="+z")
-ROOM_SUPPORT_CAMERA = SupportConfig()
-ROOM_SEGMENT = SegmentConfig()
-PCL_DENOISE = DenoiseConfig(voxel_size=0.01)
-PCL_SUPPORT = SupportConfig(distance_threshold=0.02)
-PCL_SEGMENT = SegmentConfig(eps=0.03)
+ROOM_DENOISE = DenoiseStepConfig(voxel_size=0.01, units="m")
+ROOM_SUPPORT_WORLD = SupportStepConfig(up_hint="+z")
+ROOM_SUPPORT_CAMERA = SupportStepConfig()
+ROOM_SEGMENT = SegmentStepConfig()
+PCL_DENOISE = DenoiseStepConfig(voxel_size=0.01, units="m")
+PCL_SUPPORT = SupportStepConfig(distance_threshold=0.02)
+PCL_SEGMENT = SegmentStepConfig(eps=0.03)
+
+
+class ChainRun(NamedTuple):
+    """One scan through the chain's first three steps: den (denoise result: kept_index into the
+    scan, cloud in metres), sup (the planes), off (the support removal: kept_index into den.cloud),
+    g (the segmented cloud, gravity frame), seg (the segmentation of g), frame (units + gravity)."""
+
+    den: object
+    sup: object
+    off: object
+    g: PointCloud
+    seg: object
+    frame: object
+
+
+def run_chain(cloud: PointCloud, denoise_cfg, support_cfg, segment_cfg) -> ChainRun:
+    """``cloud`` through denoise_step, support_step and segment_step (the front-end chain)."""
+    d = denoise_step(cloud, denoise_cfg)
+    den_cloud = cloud.select(d.result.kept_index)
+    s = support_step(den_cloud, d.frame, support_cfg)
+    g = segment_step(den_cloud.select(s.removal.kept_index), s.frame, segment_cfg)
+    return ChainRun(d.result, s.support, s.removal, g.cloud, g.result, s.frame)
 
 
 # ------------------------------------------------------------------------------------------- helpers
@@ -195,13 +222,11 @@ def bench_rooms(n_rooms: int, preview: bool) -> dict:
         cloud = world.transformed(input_from_world)
         counts["points"] += len(cloud)
         t0 = time.perf_counter()
-        den = denoise(cloud, ROOM_DENOISE)
-        sup = find_support(den.cloud, ROOM_SUPPORT_CAMERA if camera else ROOM_SUPPORT_WORLD)
-        off = remove_support(den.cloud, sup)
-        g = off.cloud.transformed(sup.gravity_from_input)
-        seg = segment_instances(g, ROOM_SEGMENT)
+        run = run_chain(cloud, ROOM_DENOISE, ROOM_SUPPORT_CAMERA if camera else ROOM_SUPPORT_WORLD, ROOM_SEGMENT)
+        den, sup, off, seg = run.den, run.sup, run.off, run.seg
         times.append(time.perf_counter() - t0)
-        seg0 = segment_instances(g, SegmentConfig(split=False))
+        no_split = replace(ROOM_SEGMENT, split=False)
+        seg0 = segment_step(cloud.select(den.kept_index[off.kept_index]), run.frame, no_split).result
         # outliers, on the voxel representatives (where the outlier tests run)
         reps = voxel_representatives(cloud.points, ROOM_DENOISE.voxel_size, ROOM_DENOISE.chunk_points)
         removed = np.setdiff1d(reps, den.kept_index)
@@ -284,33 +309,32 @@ def bench_stage_times(repeats: int) -> dict:
     scene = compose_scene(SceneConfig(n_walls_range=(2, 2), n_objects_range=(5, 5)), seed=77)
     ss = scan_scene(scene, n_views=1, config=ScannerConfig(width=640, height=512), seed=77)
     cloud = ss.scan.to_point_cloud()
-    rows = {k: [] for k in ("units", "denoise", "support", "remove_support", "segment", "canonicalise", "yaw")}
+    # the chain's steps (frontend.process), with the unit detection on as in the pipeline
+    rows = {k: [] for k in ("denoise_step (units + denoise)", "support_step (planes + removal)", "segment_step",
+                            "canonicalise_step", "canonicalise_step with yaw (template scorer)")}
+    keys = list(rows)
     n_obj = 0
+    scorer = TemplateChamferScorer(normalize_points(scene.objects[0].gt_points)[0])
     for _ in range(repeats):
         t = time.perf_counter()
-        metric = to_metres(cloud, resolve_units(cloud))
-        rows["units"].append(time.perf_counter() - t)
+        d = denoise_step(cloud, replace(ROOM_DENOISE, units="auto"))
+        den = d.result
+        rows[keys[0]].append(time.perf_counter() - t)
         t = time.perf_counter()
-        den = denoise(metric, ROOM_DENOISE)
-        rows["denoise"].append(time.perf_counter() - t)
+        den_cloud = cloud.select(den.kept_index)
+        s = support_step(den_cloud, d.frame, ROOM_SUPPORT_WORLD)
+        rows[keys[1]].append(time.perf_counter() - t)
         t = time.perf_counter()
-        sup = find_support(den.cloud, ROOM_SUPPORT_WORLD)
-        rows["support"].append(time.perf_counter() - t)
+        g = segment_step(den_cloud.select(s.removal.kept_index), s.frame, ROOM_SEGMENT)
+        rows[keys[2]].append(time.perf_counter() - t)
+        pts = [den_cloud.points[s.removal.kept_index[i]] for i in g.instances]
         t = time.perf_counter()
-        off = remove_support(den.cloud, sup)
-        g = off.cloud.transformed(sup.gravity_from_input)
-        rows["remove_support"].append(time.perf_counter() - t)
+        objs = canonicalise_step(pts, s.frame, CanonicaliseStepConfig()).objects
+        rows[keys[3]].append(time.perf_counter() - t)
         t = time.perf_counter()
-        seg = segment_instances(g, ROOM_SEGMENT)
-        rows["segment"].append(time.perf_counter() - t)
-        t = time.perf_counter()
-        objs = [canonicalize(den.cloud.points[off.kept_index[i]], sup.gravity_from_input) for i in seg.instances]
-        rows["canonicalise"].append(time.perf_counter() - t)
-        t = time.perf_counter()
-        scorer = TemplateChamferScorer(normalize_points(scene.objects[0].gt_points)[0])
-        for i in seg.instances:
-            estimate_yaw(g.points[i], scorer, YawConfig(n_hypotheses=12))
-        rows["yaw"].append(time.perf_counter() - t)
+        canonicalise_step(pts, s.frame, CanonicaliseStepConfig(), yaw_scorer=scorer,
+                          yaw_config=YawConfig(n_hypotheses=12))
+        rows[keys[4]].append(time.perf_counter() - t)
         n_obj = len(objs)
     return {"points": len(cloud), "after_denoise": len(den.cloud), "objects": n_obj,
             "median": {k: statistics.median(v) for k, v in rows.items()}}
@@ -350,15 +374,16 @@ def bench_pcl(preview: bool) -> list:
     for path in sorted(folder.glob("*.pcd")):
         cloud = read_points(path)
         t = time.perf_counter()
-        den = denoise(cloud, PCL_DENOISE)
+        d = denoise_step(cloud, PCL_DENOISE)
+        den = d.result
         t_den = time.perf_counter() - t
         t = time.perf_counter()
-        sup = find_support(den.cloud, PCL_SUPPORT)
+        den_cloud = cloud.select(den.kept_index)
+        s = support_step(den_cloud, d.frame, PCL_SUPPORT)
+        sup, off = s.support, s.removal
         t_sup = time.perf_counter() - t
         t = time.perf_counter()
-        off = remove_support(den.cloud, sup)
-        g = off.cloud.transformed(sup.gravity_from_input)
-        seg = segment_instances(g, PCL_SEGMENT)
+        seg = segment_step(den_cloud.select(off.kept_index), s.frame, PCL_SEGMENT).result
         t_seg = time.perf_counter() - t
         big = sorted((len(i) for i in seg.instances), reverse=True)
         rows.append({
@@ -389,8 +414,9 @@ def report(args, rooms, stages, big, pcl, wall: float) -> str:
     L = ["# Scan front-end benchmark", "",
          f"Machine: {_machine()}", "",
          f"Command: `{' '.join(['bench_frontend.py'] + sys.argv[1:])}` ({wall:.0f} s in all)", "",
-         "Presets: rooms — `DenoiseConfig(voxel_size=0.01)` (statistical 20 / 2.0), `SupportConfig()` (threshold "
-         "2 cm, up hint \"+z\" for rigid frames, automatic for camera frames), `SegmentConfig()` (eps 5 cm, adaptive); "
+         "Presets (the steps of `frontend.process`): rooms — `DenoiseStepConfig(voxel_size=0.01, units=\"m\")` "
+         "(statistical 20 / 2.0), `SupportStepConfig()` (threshold "
+         "2 cm, up hint \"+z\" for rigid frames, automatic for camera frames), `SegmentStepConfig()` (eps 5 cm, adaptive); "
          "PCL scans — voxel 1 cm, threshold 2 cm, eps 3 cm.", ""]
     if rooms:
         a, c, y = rooms["acc"], rooms["counts"], rooms["yaw"]
@@ -429,9 +455,9 @@ def report(args, rooms, stages, big, pcl, wall: float) -> str:
               "retrieves and deforms), so it is a lower bound for the pluggable scorer's job.", ""]
     if stages:
         m = stages["median"]
-        L += [f"## Stage times on one {stages['points']}-point scan (1 view 640x512, median of {args.repeats} runs; "
+        L += [f"## Front-end step times on one {stages['points']}-point scan (1 view 640x512, median of {args.repeats} runs; "
               f"{stages['after_denoise']} points after denoising, {stages['objects']} objects)", "",
-              "| stage | seconds |", "|---|---:|"] + [f"| {k} | {v:.3f} |" for k, v in m.items()] + \
+              "| step (`frontend.process`) | seconds |", "|---|---:|"] + [f"| {k} | {v:.3f} |" for k, v in m.items()] + \
              [f"| total | {sum(m.values()):.3f} |", ""]
     if big:
         L += ["## Large cloud", "",

@@ -1,14 +1,29 @@
 """Scan front-end: units, denoising, planes and support (gravity, floor, walls), instance
 segmentation, canonical objects, yaw.
 
-Each stage has a frozen config and a result dataclass and can be used alone; :func:`process_scan`
-chains them.
+Each stage has a frozen config and a result dataclass and can be used alone; :mod:`.process` is the
+one chain of them (its steps, their order and configs), used by :func:`process_scan`, the pipeline's
+front-end stages and the front-end benchmark.
 """
 from scan2cad_jrd.frontend.denoise import DenoiseConfig, DenoiseResult, denoise, voxel_representatives
 from scan2cad_jrd.frontend.margins import MarginConfig, MarginGrid
 from scan2cad_jrd.frontend.objects import CanonicalObject, canonicalize, recanonicalize, uncanonicalize
 from scan2cad_jrd.frontend.planes import PlaneSearchConfig, Surface, extract_planes, ransac_plane
-from scan2cad_jrd.frontend.process import FrontendConfig, FrontendResult, process_scan
+from scan2cad_jrd.frontend.process import (
+    STEPS,
+    CanonicaliseStepConfig,
+    DenoiseStepConfig,
+    FrontendConfig,
+    FrontendResult,
+    ScanFrame,
+    SegmentStepConfig,
+    SupportStepConfig,
+    canonicalise_step,
+    denoise_step,
+    process_scan,
+    segment_step,
+    support_step,
+)
 from scan2cad_jrd.frontend.segment import (
     SegmentConfig,
     SegmentResult,
@@ -26,7 +41,9 @@ __all__ = [
     "MarginConfig", "MarginGrid",
     "CanonicalObject", "canonicalize", "recanonicalize", "uncanonicalize",
     "PlaneSearchConfig", "Surface", "extract_planes", "ransac_plane",
-    "FrontendConfig", "FrontendResult", "process_scan",
+    "STEPS", "ScanFrame", "DenoiseStepConfig", "SupportStepConfig", "SegmentStepConfig", "CanonicaliseStepConfig",
+    "FrontendConfig", "FrontendResult", "denoise_step", "support_step", "segment_step", "canonicalise_step",
+    "process_scan",
     "SegmentConfig", "SegmentResult", "instances_from_attribute", "instances_from_clouds", "instances_from_folder",
     "segment_instances",
     "SupportConfig", "SupportRemoval", "SupportResult", "find_support", "remove_support",

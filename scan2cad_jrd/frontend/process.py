@@ -1,13 +1,26 @@
-"""The whole front-end in one call: units → denoise → support → remove support → segment →
-canonicalise (→ yaw, when a scorer is given).
+"""The scan front-end as one chain: units + denoise → support → segment → canonicalise (→ yaw).
 
-The batch pipeline calls the stages one by one; this chain is for scripts and tests.
+:data:`STEPS` is the order; each step is one function with one config, used the same way by
+:func:`process_scan` (the whole chain in memory), the pipeline's front-end stages (one stage per
+step, each rerunnable alone: :mod:`scan2cad_jrd.pipeline.stages.frontend`) and
+``benchmarks/bench_frontend.py``:
+
+* :func:`denoise_step` — the length unit (``metric_from_input``), voxel downsampling and outliers;
+* :func:`support_step` — the gravity frame from the floor or table top (``gravity_from_input``),
+  floor / wall / ceiling points removed;
+* :func:`segment_step` — object instances (DBSCAN + split of merged clusters, or a per-point
+  instance attribute);
+* :func:`canonicalise_step` — each object's canonical frame (gravity up, bounding-box centre at 0,
+  unit diagonal; yaw 0 unless a yaw scorer is given), too small objects dropped.
+
+Every step takes the cloud in the *input* frame and units (a subset of the scan's own points) plus
+the :class:`ScanFrame` learned so far, so what the stages write overlays the user's scan.
 """
 from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import List, Optional
+from typing import List, NamedTuple, Optional, Sequence
 
 import numpy as np
 
@@ -15,30 +28,242 @@ from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.frontend.denoise import DenoiseConfig, DenoiseResult, denoise
 from scan2cad_jrd.frontend.objects import CanonicalObject, apply_transform, canonicalize
 from scan2cad_jrd.frontend.segment import SegmentConfig, SegmentResult, instances_from_attribute, segment_instances
-from scan2cad_jrd.frontend.support import SupportConfig, SupportResult, find_support, remove_support
-from scan2cad_jrd.frontend.units import UnitsConfig, UnitsResult, resolve_units, to_metres
+from scan2cad_jrd.frontend.support import SupportConfig, SupportRemoval, SupportResult, find_support, remove_support
+from scan2cad_jrd.frontend.units import UnitsConfig, UnitsResult, resolve_units
 from scan2cad_jrd.frontend.yaw import YawConfig, YawResult, YawScorer, estimate_yaw
 from scan2cad_jrd.structures import PointCloud
 
 logger = logging.getLogger(__name__)
 
+STEPS = ("denoise", "support", "segment", "canonicalise")
+
+
+# ---------------------------------------------------------------------------------------------- frame
+
+
+class ScanFrame(NamedTuple):
+    """What the chain knows about the input frame.
+
+    metric_from_input : (4, 4) float64 the unit scale (mm/cm → m; identity in metres);
+    gravity_from_input : (4, 4) float64 input → gravity frame (Z up, metres, floor at Z = 0), or
+        None before the support step (then the input's Z is taken as up).
+    """
+
+    metric_from_input: np.ndarray
+    gravity_from_input: Optional[np.ndarray]
+
+    @property
+    def up_frame_from_input(self) -> np.ndarray:
+        """(4, 4): the gravity frame when known, else the metric input frame (its Z taken as up)."""
+        return self.metric_from_input if self.gravity_from_input is None else self.gravity_from_input
+
+
+IDENTITY_FRAME = ScanFrame(np.eye(4), None)
+
+
+def in_metres(cloud: PointCloud, frame: ScanFrame) -> PointCloud:
+    """``cloud`` (input frame) scaled to metres by ``frame`` (the same object in metres)."""
+    if np.allclose(frame.metric_from_input, np.eye(4)):
+        return cloud
+    out = cloud.transformed(frame.metric_from_input)
+    out.units = "m"
+    return out
+
+
+# -------------------------------------------------------------------------------------------- configs
+
+
+@dataclass(frozen=True)
+class DenoiseStepConfig(DenoiseConfig):
+    """:class:`~scan2cad_jrd.frontend.denoise.DenoiseConfig` (metres) plus:
+
+    units : "auto" (detect mm/cm from the extent, see :mod:`scan2cad_jrd.frontend.units`), or force
+        "m" | "cm" | "mm"; apply_suggested_units : in "auto" mode use the detected unit (else warn
+        only); min_points : fewer input or remaining points is an error.
+    """
+
+    units: str = "auto"
+    apply_suggested_units: bool = True
+    min_points: int = 10
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.min_points < 1:
+            raise ValueError(f"min_points must be >= 1, got {self.min_points}")
+        self.units_config()  # validates the unit name
+
+    def units_config(self) -> UnitsConfig:
+        return UnitsConfig(units=self.units, apply_suggested=self.apply_suggested_units)
+
+
+@dataclass(frozen=True)
+class SupportStepConfig(SupportConfig):
+    """:class:`~scan2cad_jrd.frontend.support.SupportConfig` (metres, degrees) plus:
+
+    margin : removal band around floor, walls and ceiling; 0 uses the noise-adaptive bands of the
+        detection (or its threshold); min_points : fewer points left after the removal is "no object".
+    """
+
+    margin: float = 0.0
+    min_points: int = 10
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.margin < 0 or self.min_points < 1:
+            raise ValueError(f"margin must be >= 0 and min_points >= 1, got {self.margin}, {self.min_points}")
+
+
+@dataclass(frozen=True)
+class SegmentStepConfig(SegmentConfig):
+    """:class:`~scan2cad_jrd.frontend.segment.SegmentConfig` (metres, gravity frame) plus:
+
+    instance_attribute : when the cloud carries this per-point attribute, its labels (>= 0) are the
+        instances (those with at least ``min_cluster_points`` points) and clustering is skipped;
+        "" (default) always clusters.
+    """
+
+    instance_attribute: str = ""
+
+
+@dataclass(frozen=True)
+class CanonicaliseStepConfig:
+    """min_points : objects with fewer points are dropped with a warning (the model needs a shape)."""
+
+    min_points: int = 30
+
+    def __post_init__(self) -> None:
+        if self.min_points < 3:
+            raise ValueError(f"min_points must be >= 3, got {self.min_points}")
+
 
 @dataclass(frozen=True)
 class FrontendConfig:
-    """All front-end stages.
+    """Every step of the chain (see :data:`STEPS`), plus ``yaw``: the yaw search of
+    :func:`process_scan` when a scorer is given."""
 
-    instance_attribute : when the scan carries this per-point attribute, its labels are the
-        instances (DBSCAN is skipped); None to always cluster.
-    min_scan_points : fewer input points is an InputError.
-    """
-
-    units: UnitsConfig = field(default_factory=UnitsConfig)
-    denoise: DenoiseConfig = field(default_factory=DenoiseConfig)
-    support: SupportConfig = field(default_factory=SupportConfig)
-    segment: SegmentConfig = field(default_factory=SegmentConfig)
+    denoise: DenoiseStepConfig = field(default_factory=DenoiseStepConfig)
+    support: SupportStepConfig = field(default_factory=SupportStepConfig)
+    segment: SegmentStepConfig = field(default_factory=SegmentStepConfig)
+    canonicalise: CanonicaliseStepConfig = field(default_factory=CanonicaliseStepConfig)
     yaw: YawConfig = field(default_factory=YawConfig)
-    instance_attribute: Optional[str] = None
-    min_scan_points: int = 10
+
+
+# ---------------------------------------------------------------------------------------------- steps
+
+
+class DenoiseStep(NamedTuple):
+    """frame : the unit scale found (no gravity yet); units : the unit decision; result : the
+    denoising (``result.kept_index`` indexes the input cloud, ``result.cloud`` is in metres)."""
+
+    frame: ScanFrame
+    units: UnitsResult
+    result: DenoiseResult
+
+    @property
+    def warnings(self) -> List[str]:
+        return [*self.units.warnings, *self.result.warnings]
+
+
+def denoise_step(cloud: PointCloud, config: DenoiseStepConfig = DenoiseStepConfig()) -> DenoiseStep:
+    """Units, voxel downsampling and outlier removal of ``cloud`` (input frame)."""
+    units = resolve_units(cloud, config.units_config())
+    frame = ScanFrame(units.metric_from_input, None)
+    return DenoiseStep(frame, units, denoise(in_metres(cloud, frame), config))
+
+
+class SupportStep(NamedTuple):
+    """frame : ``frame`` with ``gravity_from_input`` set; support : the planes found (metric frame);
+    removal : what is left (``removal.kept_index`` indexes the given cloud)."""
+
+    frame: ScanFrame
+    support: SupportResult
+    removal: SupportRemoval
+
+
+def support_step(cloud: PointCloud, frame: ScanFrame, config: SupportStepConfig = SupportStepConfig()) -> SupportStep:
+    """Gravity frame from the floor (or table top) of ``cloud`` (input frame, units by ``frame``);
+    floor, wall and ceiling points removed."""
+    metric = in_metres(cloud, frame)
+    sup = find_support(metric, config)
+    off = remove_support(metric, sup, config.margin or None)
+    return SupportStep(ScanFrame(frame.metric_from_input, sup.gravity_from_input @ frame.metric_from_input), sup, off)
+
+
+class SegmentStep(NamedTuple):
+    """cloud : the segmented cloud (up frame of ``frame``, metres); result : the segmentation;
+    instances, ids : the instances kept (indices into the given cloud) and their ids; method :
+    "dbscan" or "attribute:<name>"; warnings : the step's notes."""
+
+    cloud: PointCloud
+    result: SegmentResult
+    instances: List[np.ndarray]
+    ids: List[int]
+    method: str
+    warnings: List[str]
+
+
+def segment_step(cloud: PointCloud, frame: ScanFrame, config: SegmentStepConfig = SegmentStepConfig()) -> SegmentStep:
+    """Object instances of ``cloud`` (input frame, support removed), in the up frame of ``frame``."""
+    seg_cloud = PointCloud(apply_transform(frame.up_frame_from_input, cloud.points), attributes=dict(cloud.attributes),
+                           units="m")
+    attr = config.instance_attribute
+    if attr and attr in cloud.attributes:
+        seg = instances_from_attribute(seg_cloud, attr)
+        keep = [i for i, idx in enumerate(seg.instances) if len(idx) >= config.min_cluster_points]
+        instances, ids = [seg.instances[i] for i in keep], [seg.ids[i] for i in keep]
+        warnings = list(seg.warnings)
+        if len(keep) < len(seg.instances):
+            warnings.append(f"{len(seg.instances) - len(keep)} labelled instance(s) with fewer than "
+                            f"min_cluster_points={config.min_cluster_points} points dropped")
+        return SegmentStep(seg_cloud, seg, instances, ids, f"attribute:{attr}", warnings)
+    seg = segment_instances(seg_cloud, config)
+    return SegmentStep(seg_cloud, seg, list(seg.instances), list(seg.ids), "dbscan", list(seg.warnings))
+
+
+class CanonicaliseStep(NamedTuple):
+    """objects : the canonical objects kept; kept : their positions in the input list; yaws : per
+    kept object, its yaw result (empty without a scorer); warnings : why objects were dropped."""
+
+    objects: List[CanonicalObject]
+    kept: List[int]
+    yaws: List[YawResult]
+    warnings: List[str]
+
+
+def canonicalise_step(points: Sequence[np.ndarray], frame: ScanFrame,
+                      config: CanonicaliseStepConfig = CanonicaliseStepConfig(),
+                      names: Optional[Sequence[int]] = None, indices: Optional[Sequence[np.ndarray]] = None,
+                      yaw_scorer: Optional[YawScorer] = None, yaw_config: YawConfig = YawConfig()) -> CanonicaliseStep:
+    """The canonical frame of each object (``points[i]``: (K_i, 3) in the input frame).
+
+    names : the objects' ids in warnings (default their positions); indices : per object, its
+    indices into the scan (kept in :class:`CanonicalObject`); yaw_scorer : when given, each object's
+    yaw is estimated (in the gravity frame) and applied, else yaw 0.
+    """
+    up = frame.up_frame_from_input
+    names = list(range(len(points))) if names is None else list(names)
+    objects, kept, yaws, warnings = [], [], [], []
+    for i, pts in enumerate(points):
+        if len(pts) < config.min_points:
+            warnings.append(f"object {names[i]} has {len(pts)} points (< min_points {config.min_points}): dropped")
+            continue
+        yaw, res = 0.0, None
+        if yaw_scorer is not None:
+            res = estimate_yaw(apply_transform(up, pts), yaw_scorer, yaw_config)
+            yaw = res.yaw
+        try:
+            obj = canonicalize(pts, up, yaw, None if indices is None else indices[i])
+        except ValueError as err:  # all points coincide
+            warnings.append(f"object {names[i]}: {err}: dropped")
+            continue
+        objects.append(obj)
+        kept.append(i)
+        if res is not None:
+            yaws.append(res)
+    return CanonicaliseStep(objects, kept, yaws, warnings)
+
+
+# ---------------------------------------------------------------------------------------------- chain
 
 
 @dataclass
@@ -46,11 +271,12 @@ class FrontendResult:
     """What the front-end found in one scan.
 
     objects : per instance, the canonicalised object (``instance_index`` into the input cloud).
-    units, denoise, support, segment : the stage results (support/segment in the frames they ran in:
-        support on the metric denoised cloud, segment on the support-free gravity-frame cloud).
+    units, denoise, support, segment : the step results (support on the metric denoised cloud,
+        segment on the support-free up-frame cloud).
     segment_index : (K,) int64 input indices of the cloud that was segmented.
     yaws : per object, the yaw result (empty without a scorer).
-    warnings : every stage's warnings, in order.
+    warnings : every step's warnings, in order.
+    frame : the unit scale and gravity frame found.
     """
 
     objects: List[CanonicalObject]
@@ -61,47 +287,41 @@ class FrontendResult:
     segment_index: np.ndarray
     yaws: List[YawResult] = field(default_factory=list)
     warnings: List[str] = field(default_factory=list)
+    frame: ScanFrame = IDENTITY_FRAME
 
 
 def process_scan(cloud: PointCloud, config: FrontendConfig = FrontendConfig(),
                  yaw_scorer: Optional[YawScorer] = None) -> FrontendResult:
-    """Turn one scan into canonical objects (see module doc).
+    """Turn one scan into canonical objects: the steps of :data:`STEPS` in order.
 
-    Raises InputError for a scan with fewer than ``config.min_scan_points`` points; scans without a
-    plane, without objects, in the wrong units or of one huge object give a result with warnings.
+    Raises InputError for a scan with fewer than ``config.denoise.min_points`` points; scans without
+    a plane, without objects, in the wrong units or of one huge object give a result with warnings.
     """
     if not isinstance(cloud, PointCloud):
         raise InputError(f"process_scan expects a PointCloud, got {type(cloud).__name__}")
-    if len(cloud) < config.min_scan_points:
-        raise InputError(f"scan has {len(cloud)} points (need at least {config.min_scan_points})", cloud.source_file)
-    units = resolve_units(cloud, config.units)
-    metric = to_metres(cloud, units)
-    den = denoise(metric, config.denoise)
-    sup = find_support(den.cloud, config.support)
-    off = remove_support(den.cloud, sup)
-    gravity_from_input = sup.gravity_from_input @ units.metric_from_input
-    seg_cloud = off.cloud.transformed(sup.gravity_from_input)
-    segment_index = den.kept_index[off.kept_index]
-    if config.instance_attribute is not None and config.instance_attribute in cloud.attributes:
-        seg = instances_from_attribute(seg_cloud, config.instance_attribute)
-    else:
-        seg = segment_instances(seg_cloud, config.segment)
-    warnings = [*units.warnings, *den.warnings, *sup.warnings, *seg.warnings]
-    objects: List[CanonicalObject] = []
-    yaws: List[YawResult] = []
-    for inst in seg.instances:
-        idx = segment_index[inst]
-        pts = cloud.points[idx]
-        yaw = 0.0
-        if yaw_scorer is not None:
-            res = estimate_yaw(apply_transform(gravity_from_input, pts), yaw_scorer, config.yaw)
-            yaws.append(res)
-            yaw = res.yaw
-        objects.append(canonicalize(pts, gravity_from_input, yaw, idx))
-    if not objects and len(den.cloud):
+    if len(cloud) < config.denoise.min_points:
+        raise InputError(f"scan has {len(cloud)} points (need at least {config.denoise.min_points})",
+                         cloud.source_file)
+    den = denoise_step(cloud, config.denoise)
+    den_cloud = cloud.select(den.result.kept_index)
+    sup = support_step(den_cloud, den.frame, config.support)
+    segment_index = den.result.kept_index[sup.removal.kept_index]
+    seg = segment_step(den_cloud.select(sup.removal.kept_index), sup.frame, config.segment)
+    idx = [segment_index[i] for i in seg.instances]
+    can = canonicalise_step([cloud.points[i] for i in idx], sup.frame, config.canonicalise, seg.ids, idx,
+                            yaw_scorer, config.yaw)
+    warnings = [*den.warnings, *sup.support.warnings, *seg.warnings, *can.warnings]
+    if not can.objects and len(den_cloud):
         msg = "no objects found"
-        if sup.support_kind != "none" and len(off.cloud) < 0.02 * len(den.cloud):
-            msg += f": {1 - len(off.cloud) / len(den.cloud):.0%} of the points are floor/walls"
+        if sup.support.support_kind != "none" and len(sup.removal.kept_index) < 0.02 * len(den_cloud):
+            msg += f": {1 - len(sup.removal.kept_index) / len(den_cloud):.0%} of the points are floor/walls"
         warnings.append(msg)
         logger.warning("%s: %s", cloud.source_file or "scan", msg)
-    return FrontendResult(objects, units, den, sup, seg, segment_index, yaws, warnings)
+    return FrontendResult(can.objects, den.units, den.result, sup.support, seg.result, segment_index, can.yaws,
+                          warnings, sup.frame)
+
+
+__all__ = ["STEPS", "ScanFrame", "IDENTITY_FRAME", "in_metres", "DenoiseStepConfig", "SupportStepConfig",
+           "SegmentStepConfig", "CanonicaliseStepConfig", "FrontendConfig", "DenoiseStep", "denoise_step",
+           "SupportStep", "support_step", "SegmentStep", "segment_step", "CanonicaliseStep", "canonicalise_step",
+           "FrontendResult", "process_scan"]

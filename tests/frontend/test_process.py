@@ -4,13 +4,13 @@ import pytest
 
 from frontend_synth import chair_boxes, instance_iou, make_room, random_rigid, sample_boxes
 from scan2cad_jrd.errors import InputError
-from scan2cad_jrd.frontend import FrontendConfig, TemplateChamferScorer, process_scan
-from scan2cad_jrd.frontend.denoise import DenoiseConfig
-from scan2cad_jrd.frontend.support import SupportConfig
+from scan2cad_jrd.frontend import (DenoiseStepConfig, FrontendConfig, SegmentStepConfig, SupportStepConfig,
+                                   TemplateChamferScorer, process_scan)
 from scan2cad_jrd.geometry.canonical import normalize_points
 from scan2cad_jrd.structures import PointCloud
 
-CFG = FrontendConfig(denoise=DenoiseConfig(voxel_size=0.02), support=SupportConfig(up_hint="+z", max_hint_angle_deg=60))
+CFG = FrontendConfig(denoise=DenoiseStepConfig(voxel_size=0.02),
+                     support=SupportStepConfig(up_hint="+z", max_hint_angle_deg=60))
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +41,8 @@ def test_room_chain(room_scan):
 
 def test_given_instances_skip_clustering(room_scan):
     cloud, _ = room_scan
-    res = process_scan(cloud, FrontendConfig(denoise=CFG.denoise, support=CFG.support, instance_attribute="instance"))
+    res = process_scan(cloud, FrontendConfig(denoise=CFG.denoise, support=CFG.support,
+                                             segment=SegmentStepConfig(instance_attribute="instance")))
     assert len(res.objects) == len(np.unique(cloud.attributes["instance"][cloud.attributes["instance"] >= 0]))
     for obj in res.objects:
         assert len(np.unique(cloud.attributes["instance"][obj.instance_index])) == 1

@@ -3,8 +3,7 @@ import numpy as np
 import pytest
 
 from frontend_synth import instance_iou
-from scan2cad_jrd.frontend import FrontendConfig, process_scan
-from scan2cad_jrd.frontend.support import SupportConfig
+from scan2cad_jrd.frontend import FrontendConfig, SupportStepConfig, process_scan
 
 scenes = pytest.importorskip("scan2cad_jrd.synth.scenes")
 scanner = pytest.importorskip("scan2cad_jrd.synth.scanner")
@@ -19,7 +18,7 @@ def results():
         scene = scenes.compose_scene(scenes.SceneConfig(clutter_probability=0.0), seed=seed)
         ss = scenes.scan_scene(scene, n_views=2, config=scanner.ScannerConfig(width=320, height=240), seed=seed)
         cloud = ss.scan.to_point_cloud()
-        res = process_scan(cloud, FrontendConfig(support=SupportConfig(up_hint="+z")))
+        res = process_scan(cloud, FrontendConfig(support=SupportStepConfig(up_hint="+z")))
         out.append((scene, cloud, res))
     return out
 

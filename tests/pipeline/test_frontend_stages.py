@@ -1,6 +1,7 @@
 """Front-end stages (denoise, support, segment, canonicalise) and stage ``instances`` in real batches:
 objects vs the truth of a generated room, millimetre scans, a tilted scan, a floor-only scan that
-fails alone, pre-segmented inputs, and the pipeline files' settings."""
+fails alone, pre-segmented inputs, the pipeline files' settings, and process_scan (the same chain in
+memory) finding what the stages found."""
 from __future__ import annotations
 
 import json
@@ -12,6 +13,7 @@ from pipeline_test_stages import write_pipeline
 
 from scan2cad_jrd.demo import synthetic_room_scan
 from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.frontend import FrontendConfig, process_scan
 from scan2cad_jrd.io.points import write_points
 from scan2cad_jrd.pipeline import default_registry, load_pipeline
 from scan2cad_jrd.pipeline.artifacts import read_cloud, read_objects
@@ -212,3 +214,22 @@ def test_builtin_pipelines_resolve_and_settings_are_strict(tmp_path):
         with pytest.raises(InputError, match=match) as e:
             load_pipeline(path, reg)
         assert "bad.toml" in str(e.value)
+
+
+@pytest.mark.parametrize("item", ["room", "room_mm", "room_tilted"])
+def test_process_scan_gives_what_the_stages_give(batch, item):
+    """One chain: process_scan on the read stage's cloud finds the objects the stages found, in the
+    same canonical frames, to the last bit (metres, millimetres, a tilted frame)."""
+    out, _, _, _ = batch
+    cloud = read_cloud(next((out / item).glob("01_read/cloud.npz")))
+    res = process_scan(cloud, FrontendConfig())
+    item_dir, entries = _objects(out, item, "05_canonicalise")
+    assert len(res.objects) == len(entries)
+    by_points = {tuple(np.round(read_cloud(item_dir / e.points).points.mean(0), 6)): e for e in entries}
+    for obj in res.objects:
+        pts = cloud.points[obj.instance_index]
+        e = by_points[tuple(np.round(pts.mean(0), 6))]
+        np.testing.assert_array_equal(pts, read_cloud(item_dir / e.points).points)
+        np.testing.assert_array_equal(obj.world_from_canonical, e.world_from_object)
+    frame = read_frame(item_dir / "03_support" / "frame.json")
+    np.testing.assert_array_equal(res.frame.gravity_from_input, frame.gravity_from_input)
