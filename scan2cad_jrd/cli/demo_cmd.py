@@ -18,7 +18,8 @@ def demo(
     out: Path = typer.Option(Path("demo_out"), "--out", "-o", help="Output folder (created)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the generated room."),
     model: Optional[Path] = typer.Option(None, "--model", help="Model checkpoint (default: the bundled one)."),
-    db: Optional[Path] = typer.Option(None, "--db", help="Source database (default: the one the bundled model was trained on)."),
+    db: Optional[Path] = typer.Option(None, "--db", help="Source database (default: the one the model was "
+                                      "trained with, as its file records)."),
     n_objects: int = typer.Option(3, "--objects", help="Furniture pieces in the room."),
     workers: int = typer.Option(1, "--workers", "-j", help="Pipeline worker processes."),
     progress: bool = typer.Option(False, "--progress/--no-progress", help="Show progress bars."),

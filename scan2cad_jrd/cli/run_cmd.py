@@ -54,7 +54,8 @@ def run(
     out: Path = typer.Option(..., "--out", "-o", help="Output folder (created; reruns resume in it)."),
     pipeline: Optional[str] = typer.Option(None, "--pipeline", "-p",
                                            help="Pipeline TOML file or built-in name (default: by item kind)."),
-    db: Optional[Path] = typer.Option(None, "--db", help="Source database (default: the built-in one)."),
+    db: Optional[Path] = typer.Option(None, "--db", help="Source database (default: the one the model was "
+                                      "trained with, as its file records)."),
     model: Optional[Path] = typer.Option(None, "--model", help="Model checkpoint (default: the bundled one)."),
     workers: int = typer.Option(1, "--workers", "-j", help="Parallel worker processes."),
     executor: str = typer.Option("local", "--executor", help="local | dask"),
