@@ -6,7 +6,9 @@ from typing import Optional
 
 import typer
 
+from scan2cad_jrd.cli.errors import record_traceback
 from scan2cad_jrd.cli.flags import config_from_flags
+from scan2cad_jrd.errors import Scan2CADError
 
 #: options that set :class:`~scan2cad_jrd.demo.DemoConfig` fields
 FLAG_FIELDS = {"seed": "seed", "n_objects": "n_objects", "workers": "workers", "progress": "progress"}
@@ -24,7 +26,8 @@ def demo(
     out: Path = typer.Option(Path("demo_out"), "--out", "-o", help="Output folder (created)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the generated room."),
     model: Optional[Path] = typer.Option(None, "--model", help="Model checkpoint (default: the bundled one)."),
-    db: Optional[Path] = typer.Option(None, "--db", help="Source database (default: the one the bundled model was trained on)."),
+    db: Optional[Path] = typer.Option(None, "--db", help="Source database (default: the one the model was "
+                                      "trained with, as its file records)."),
     n_objects: int = typer.Option(3, "--objects", help="Furniture pieces in the room."),
     workers: int = typer.Option(1, "--workers", "-j", help="Pipeline worker processes."),
     progress: bool = typer.Option(False, "--progress/--no-progress", help="Show progress bars."),
@@ -35,8 +38,18 @@ def demo(
     from rich.table import Table
 
     from scan2cad_jrd.demo import DemoConfig, run_demo
+    from scan2cad_jrd.pipeline.outputs import LOG_NAME
+    from scan2cad_jrd.pipeline.preflight import check_resources
 
-    res = run_demo(out, config_from_flags(DemoConfig, FLAG_FIELDS, ctx.params), model=model, database=db)
+    check_resources(database=db, model=model)  # before the room is generated
+    try:
+        res = run_demo(out, config_from_flags(DemoConfig, FLAG_FIELDS, ctx.params),
+                       model=model, database=db)
+    except Scan2CADError:
+        raise  # already one line naming the file
+    except Exception as e:  # an OS error or a bug: its traceback goes to OUT/run.log
+        record_traceback(out / LOG_NAME, e)
+        raise
     ev = res.evaluation
     table = Table(title=f"scan2cad demo: {ev.n_found}/{ev.n_truth} objects found ({ev.n_visible} visible), "
                         f"{ev.n_spurious} spurious")

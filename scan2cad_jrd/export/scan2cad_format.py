@@ -44,11 +44,11 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from scan2cad_jrd.deps import open3d
 from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.export.meshes import deform_source_parts, merge_clean, write_clean_mesh
-from scan2cad_jrd.export.results import compose_similarity, decompose_similarity, sample_mesh_surface
+from scan2cad_jrd.export.results import compose_similarity, decompose_similarity
 from scan2cad_jrd.geometry.canonical import fit_normalization
+from scan2cad_jrd.geometry.surface import point_mesh_distance, sample_surface
 from scan2cad_jrd.io.atomic import write_json_atomic
 from scan2cad_jrd.io.meshes import up_rotation
 from scan2cad_jrd.structures import CADSource, PartMesh
@@ -194,16 +194,12 @@ def rotational_symmetry(source: CADSource, *, tolerance: float = 0.003, n_sample
     v, f, _ = source.merged_mesh()
     lo, hi = v.min(0), v.max(0)
     centre, diag = (lo + hi) / 2.0, float(np.linalg.norm(hi - lo))
-    samples = sample_mesh_surface(v, f, n_samples, seed) - centre
-    o3d = open3d()
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(v - centre, np.float32)),
-                        o3d.core.Tensor(np.ascontiguousarray(f, np.uint32)))
+    samples = sample_surface(v, f, n_samples, seed).points - centre
 
     def holds(deg: float) -> bool:
         turned = Rotation.from_euler("z", deg, degrees=True).apply(samples)  # canonical frame: Z up
-        d = scene.compute_distance(o3d.core.Tensor(turned.astype(np.float32)), nthreads=1).numpy()
-        return float(np.sqrt(np.mean(d.astype(np.float64) ** 2))) <= tolerance * diag
+        d = point_mesh_distance(turned, v - centre, f, n_threads=1)
+        return float(np.sqrt(np.mean(d ** 2))) <= tolerance * diag
 
     if not holds(180.0):
         return SYM_NONE

@@ -11,24 +11,23 @@ every machine. The schema is documented in ``data_manifests/SCHEMA.md``::
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
 import re
 from dataclasses import dataclass, field
-from pathlib import Path, PurePosixPath
+from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Dict, List, NamedTuple, Optional, Tuple
 
 from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.io.atomic import write_json_atomic
+from scan2cad_jrd.io.checksums import sha256_file
 
 log = logging.getLogger(__name__)
 
 SCHEMA = "scan2cad-manifest/1"
 REPO_ROOT = Path(__file__).resolve().parents[2]
 _SHA_RE = re.compile(r"^[0-9a-f]{64}$")
-_CHUNK = 1 << 20
 
 
 class ManifestFile(NamedTuple):
@@ -123,15 +122,6 @@ class VerifyReport:
 # ----------------------------------------------------------------------------------------- helpers
 
 
-def sha256_file(path: PathLike) -> str:
-    """Hex SHA-256 digest of a file, read in 1 MiB chunks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(_CHUNK), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def _list_files(root: Path, pattern: str, exclude: Optional[Path] = None) -> List[str]:
     """POSIX paths (relative to ``root``, sorted) of regular files matching ``pattern``; hidden
     files and folders (a name starting with ".") are skipped."""
@@ -152,6 +142,15 @@ def _check_rel_path(path: str, manifest_path: Path) -> str:
     if not path or pp.is_absolute() or ".." in pp.parts or "\\" in path:
         raise InputError(f"file path {path!r} must be relative, POSIX, without '..'", manifest_path)
     return pp.as_posix()
+
+
+def _check_pattern(pattern: str, where: Path) -> str:
+    """``pattern`` when it is a glob relative to the data folder; InputError naming ``where`` if not."""
+    pp = PurePosixPath(pattern)
+    if not pattern or pp.is_absolute() or PureWindowsPath(pattern).drive or ".." in pp.parts:
+        raise InputError(f"pattern {pattern!r} must be a glob relative to the data folder (e.g. '**/*'), "
+                         "without '..'", where)
+    return pattern
 
 
 def _text(doc: Dict, key: str, path: Path, required: bool = False) -> str:
@@ -193,9 +192,13 @@ def load_manifest(path: PathLike) -> Manifest:
     entries = []
     for i, f in enumerate(files):
         try:
-            entry = ManifestFile(_check_rel_path(str(f["path"]), p), int(f["size"]), str(f["sha256"]).lower())
+            raw_path, size, sha = str(f["path"]), int(f["size"]), str(f["sha256"]).lower()
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(f"files[{i}] needs 'path', integer 'size' and 'sha256' ({e})", p) from e
+        try:
+            entry = ManifestFile(_check_rel_path(raw_path, p), size, sha)
+        except InputError as e:
+            raise InputError(f"files[{i}]: {e.reason}", p) from None
         if entry.size < 0 or not _SHA_RE.match(entry.sha256):
             raise InputError(f"files[{i}] ({entry.path}): bad size or sha256", p)
         entries.append(entry)
@@ -208,7 +211,7 @@ def load_manifest(path: PathLike) -> Manifest:
         description=_text(doc, "description", p),
         license=_text(doc, "license", p),
         source=_text(doc, "source", p),
-        pattern=_text(doc, "pattern", p) or "**/*",
+        pattern=_check_pattern(_text(doc, "pattern", p) or "**/*", p),
     )
 
 
@@ -270,6 +273,7 @@ def build_manifest(
     r = Path(root)
     if not r.is_dir():
         raise InputError("manifest root is not a folder" if r.exists() else "manifest root does not exist", r)
+    _check_pattern(pattern, r)
     if not name:
         raise ValueError("a manifest needs a non-empty name")
     where = _infer_root(r, env, default) if subdir is None else ManifestRoot(env=env, default=default, subdir=subdir)

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from scan2cad_jrd.frontend import FrontendConfig, process_scan
+from scan2cad_jrd.frontend import FrontendConfig, SupportStepConfig, process_scan
 from scan2cad_jrd.frontend.support import SupportConfig
 from scan2cad_jrd.testing.box_rooms import instance_iou
 
@@ -19,7 +19,7 @@ def results():
         scene = scenes.compose_scene(scenes.SceneConfig(clutter_probability=0.0), seed=seed)
         ss = scenes.scan_scene(scene, n_views=2, config=scanner.ScannerConfig(width=320, height=240), seed=seed)
         cloud = ss.scan.to_point_cloud()
-        res = process_scan(cloud, FrontendConfig(support=SupportConfig(up_hint="+z")))
+        res = process_scan(cloud, FrontendConfig(support=SupportStepConfig(detect=SupportConfig(up_hint="+z"))))
         out.append((scene, cloud, res))
     return out
 

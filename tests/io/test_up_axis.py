@@ -12,7 +12,6 @@ import trimesh
 from scan2cad_jrd.io.meshes import merge_parts, read_mesh_parts, write_mesh, write_scene_glb
 from scan2cad_jrd.io.up_axis import (UpAxisConfig, collection_up_axis, convention_up_axis, decide_up_axis,
                                      lies_on_its_side, upright_evidence, warn_if_on_its_side)
-from scan2cad_jrd.structures import PartMesh
 from scan2cad_jrd.testing.shapes import box_chair_parts, box_part
 
 Y_UP_FROM_Z_UP = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # (x, y, z) -> (x, z, -y)

@@ -12,11 +12,12 @@ from typing import Callable, ClassVar, Optional
 import numpy as np
 
 from scan2cad_jrd.errors import StageError
+from scan2cad_jrd.geometry.transforms import apply_transform
 from scan2cad_jrd.io.atomic import write_json_atomic
 from scan2cad_jrd.pipeline.artifacts import read_results
-from scan2cad_jrd.pipeline.resources import open_source_database
 from scan2cad_jrd.pipeline.stage import Stage, StageInputs, StageResult
 from scan2cad_jrd.pipeline.stages.export import object_folder_name
+from scan2cad_jrd.pipeline.stages.sources import run_database
 
 
 @dataclass(frozen=True)
@@ -37,13 +38,13 @@ class ReportStage(Stage):
     name = "report"
     version = 1
     Config = ReportConfig
-    resources = ("database",)
+    resources = ("database", "model")
     publishes = {"previews": "previews.json"}
-    database_loader: ClassVar[Callable[[Optional[Path]], object]] = staticmethod(open_source_database)
+    database_loader: ClassVar[Optional[Callable[[Optional[Path]], object]]] = None
 
     def run(self, inputs: StageInputs, config: ReportConfig, workspace) -> StageResult:
         # heavy imports (torch, open3d) at run time keep default_registry() light
-        from scan2cad_jrd.export.meshes import deform_source_parts, transform_points
+        from scan2cad_jrd.export.meshes import deform_source_parts
         from scan2cad_jrd.export.preview import PreviewConfig, write_preview
 
         preview_config = PreviewConfig(panel_size=config.panel_size, max_points=config.max_points)
@@ -51,13 +52,13 @@ class ReportStage(Stage):
         entries = read_results(results_path)
         if not entries:
             raise StageError(self.name, "no objects to preview", item=inputs.item.name)
-        db = inputs.resources.load("database", type(self).database_loader)
+        db = run_database(inputs.resources, type(self).database_loader)
         (workspace.dir / "previews").mkdir()
         previews, outputs = {}, {}
         for e in entries:
             res = e.result
             source = db.get(res.source_id)
-            pts = transform_points(e.read_points(inputs.item_dir).points, np.linalg.inv(res.world_from_object))
+            pts = apply_transform(np.linalg.inv(res.world_from_object), e.read_points(inputs.item_dir).points)
             title = f"deformed: {res.source_id}"
             path = write_preview(workspace.dir / "previews" / f"{object_folder_name(e.instance, res.source_id)}.png",
                                  pts, source.parts, deform_source_parts(source, res.part_parameters),
