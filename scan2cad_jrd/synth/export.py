@@ -92,7 +92,8 @@ class ItemFiles(NamedTuple):
 
 
 def write_source_glb(path: PathLike, source: CADSource) -> Path:
-    """One GLB with one named node per part (in part order), project frame (Z up)."""
+    """One GLB with one named node per part (in part order), in glTF's frame (+Y up; read_mesh_parts
+    reads it back to the project frame, Z up)."""
     return write_scene_glb(path, source.parts)
 
 
