@@ -196,5 +196,6 @@ def prepare_source(
         default_params=np.concatenate([boxes.centers, boxes.half_extents], axis=1),
         projection=proj,
         symmetry_plane=sym.plane,
+        contacts=contacts.pairs,
     )
     return SourceRecord(source, geometry, samples.face, list(notes.items))

@@ -315,6 +315,7 @@ class SourceDatabase:
             default_params=np.concatenate([a["box_centers"], a["box_half_extents"]], axis=1),
             projection=a["projection"],
             symmetry_plane=a["symmetry_plane"] if a["symmetry_plane"].size else None,
+            contacts=a["contacts"],
         )
 
     def geometry(self, key: Union[int, str]) -> SourceGeometry:

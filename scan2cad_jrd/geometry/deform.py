@@ -142,6 +142,8 @@ def take_sources(batch: SourceBatch, index, trim: bool = True) -> SourceBatch:
             fields["default_params"] = fields["default_params"][:, :p].contiguous()
             fields["part_mask"] = fields["part_mask"][:, :p].contiguous()
             fields["projection"] = fields["projection"][:, : 6 * p, : 6 * p].contiguous()
+            fields["adjacency"] = fields["adjacency"][:, :p, :p].contiguous()
+            fields["part_samples"] = fields["part_samples"][:, :p].contiguous()
     return SourceBatch(**fields)
 
 

@@ -6,6 +6,9 @@ For a target point cloud and a source, the network predicts a raw change of ever
 * every source has a learned global code (``nn.Embedding(n_sources, 256)``),
 * every part of every source has a learned 32-d code, in one table indexed by a per-source offset
   plus the part index, so sources with 3 and with 16 parts mix freely in one batch,
+* or (``source_codes = "encoder"``) both come from a
+  :class:`~scan2cad_jrd.models.source_encoder.SourceEncoder` applied to the batch's sources, so the
+  network is tied to no database (``n_parts`` is then empty) and serves any sources,
 * per part, ``[target (256) | source (256) | part (32)]`` goes through an MLP (512, 256, 6) with ReLU
   between the layers and gives ``raw`` (6 numbers per part).
 
@@ -19,15 +22,17 @@ kept positive) and :func:`~scan2cad_jrd.geometry.deform.deform_samples`.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
 from torch import nn
 
+from scan2cad_jrd.config.loader import config_to_json
 from scan2cad_jrd.geometry.deform import DEFAULT_MIN_SCALE, deform_samples, params_from_raw
 from scan2cad_jrd.models.pointnet import PointNetEncoder
+from scan2cad_jrd.models.source_encoder import SourceEncoder, SourceEncoderConfig, check_source_codes
 from scan2cad_jrd.structures.source_batch import SourceBatch
 
 
@@ -35,13 +40,18 @@ from scan2cad_jrd.structures.source_batch import SourceBatch
 class DeformationConfig:
     """Architecture of :class:`DeformationNetwork`.
 
-    n_parts : part count of every source, indexed by source id (the database order).
+    n_parts : part count of every source, indexed by source id (the database order); empty with
+        ``source_codes = "encoder"`` (the network then has no per-source table).
     target_dim, source_dim, part_dim : code sizes (paper: 256, 256, 32).
     hidden : hidden sizes of the per-part MLP (paper: 512, 256; the output has 6).
     encoder_widths, encoder_head, norm : the PointNet target encoder (see
     :class:`~scan2cad_jrd.models.pointnet.PointNetEncoder`).
     alpha : initial scale of the raw output (kept as a buffer in the state dict; see
     :meth:`DeformationNetwork.set_alpha`). min_scale : half-extent floor of ``params_from_raw``.
+    source_codes : "auto_decoder" (the paper: a learned table row per source) or "encoder" (codes
+        computed from each source, :mod:`~scan2cad_jrd.models.source_encoder`).
+    source_encoder : the encoder's architecture (used with ``source_codes = "encoder"``; the
+        retrieval space's scale encoder uses the same one).
     """
 
     n_parts: Tuple[int, ...]
@@ -54,23 +64,35 @@ class DeformationConfig:
     norm: str = "group"
     alpha: float = 0.1
     min_scale: float = DEFAULT_MIN_SCALE
+    source_codes: str = "auto_decoder"
+    source_encoder: SourceEncoderConfig = SourceEncoderConfig()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "n_parts", tuple(int(p) for p in self.n_parts))
         for name in ("hidden", "encoder_widths", "encoder_head"):
             object.__setattr__(self, name, tuple(int(v) for v in getattr(self, name)))
-        if not self.n_parts or min(self.n_parts) < 1:
+        check_source_codes(self.source_codes)
+        if self.encodes_sources:
+            if self.n_parts:
+                raise ValueError("n_parts must be empty with source_codes='encoder' (the codes come from the sources)")
+        elif not self.n_parts or min(self.n_parts) < 1:
             raise ValueError(f"n_parts must list >= 1 part for each of >= 1 sources, got {self.n_parts[:10]}")
         if min(self.target_dim, self.source_dim, self.part_dim) < 1 or not self.alpha > 0:
             raise ValueError("code sizes must be >= 1 and alpha > 0")
 
     @property
     def n_sources(self) -> int:
+        """Sources of the per-source tables (0 with ``source_codes = "encoder"``: any sources)."""
         return len(self.n_parts)
 
+    @property
+    def encodes_sources(self) -> bool:
+        """True when the codes come from the source encoder (``source_codes = "encoder"``)."""
+        return self.source_codes == "encoder"
+
     def to_dict(self) -> dict:
-        """A JSON-serialisable dict (tuples as lists)."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        """A JSON-serialisable dict (tuples as lists, also inside the source encoder's table)."""
+        return config_to_json(self)
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
@@ -100,9 +122,12 @@ class DeformationNetwork(nn.Module):
         self.register_buffer("n_parts", n_parts, persistent=False)
         self.register_buffer("part_offset", offsets, persistent=False)
         self.register_buffer("alpha", torch.tensor(float(config.alpha)))
-        self.source_codes = nn.Embedding(config.n_sources, config.source_dim)
-        # One extra all-zero row that padded parts index; padding_idx keeps it out of the gradient.
-        self.part_codes = nn.Embedding(total + 1, config.part_dim, padding_idx=total)
+        if config.encodes_sources:
+            self.source_encoder = SourceEncoder(config.source_encoder, config.source_dim, config.part_dim)
+        else:
+            self.source_codes = nn.Embedding(config.n_sources, config.source_dim)
+            # One extra all-zero row that padded parts index; padding_idx keeps it out of the gradient.
+            self.part_codes = nn.Embedding(total + 1, config.part_dim, padding_idx=total)
         layers = []
         c_in = config.target_dim + config.source_dim + config.part_dim
         for c in config.hidden:
@@ -129,6 +154,14 @@ class DeformationNetwork(nn.Module):
         real = ar[None, :] < self.n_parts[source_ids][:, None]
         return torch.where(real, idx, torch.full_like(idx, self.padding_part))
 
+    def source_code_table(self, source_ids: torch.Tensor, batch: SourceBatch):
+        """``(global (B, source_dim), parts (B, P, part_dim))`` codes of the batch's sources: rows of the
+        learned tables (auto-decoder), or the source encoder applied to ``batch`` (encoder)."""
+        if self.config.encodes_sources:
+            codes = self.source_encoder(batch)
+            return codes.global_code, codes.part_codes
+        return self.source_codes(source_ids), self.part_codes(self.part_code_index(source_ids, batch.max_parts))
+
     def encode_target(self, target_points: torch.Tensor) -> torch.Tensor:
         """target_points : (B, N, 3) canonical points -> (B, target_dim) codes."""
         return self.encoder(target_points)
@@ -141,6 +174,8 @@ class DeformationNetwork(nn.Module):
         source_ids = source_ids.to(torch.int64)
         if len(batch) != b:
             raise ValueError(f"batch holds {len(batch)} sources but {b} were asked for")
+        if self.config.encodes_sources:  # the codes come from the batch itself; ids only label rows
+            return source_ids
         if b and (int(source_ids.min()) < 0 or int(source_ids.max()) >= self.config.n_sources):
             raise ValueError(f"source_ids must lie in 0..{self.config.n_sources - 1}")
         if not torch.equal(self.n_parts[source_ids], batch.n_parts.to(dev)):
@@ -163,8 +198,8 @@ class DeformationNetwork(nn.Module):
             raise ValueError(f"target_code must have shape (B, {self.config.target_dim}), got {tuple(target_code.shape)}")
         source_ids = self._check_sources(source_ids, batch, b)
         p = batch.max_parts
-        part = self.part_codes(self.part_code_index(source_ids, p))  # (B, P, part_dim)
-        src = self.source_codes(source_ids)[:, None, :].expand(-1, p, -1)
+        src, part = self.source_code_table(source_ids, batch)
+        src = src[:, None, :].expand(-1, p, -1)
         tgt = target_code[:, None, :].expand(-1, p, -1)
         raw = self.decoder(torch.cat([tgt, src, part], dim=-1))  # (B, P, 6)
         mask = batch.part_mask.to(raw.device)[..., None]

@@ -6,6 +6,7 @@ retrieval centres ``c_s = E_R(s)``. Everything is batched over targets and candi
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
@@ -41,8 +42,8 @@ def subsample_geometry(geometry: SourceGeometry, n: int, seed: int = 0) -> Sourc
     if s <= n:
         return geometry
     idx = np.sort(np.random.default_rng(seed).choice(s, n, replace=False))
-    return SourceGeometry(geometry.samples[idx], geometry.sample_part[idx], geometry.default_params,
-                          geometry.projection, geometry.symmetry_plane)
+    # replace keeps the contacts and the encoder's per-part samples of the whole source
+    return dataclasses.replace(geometry, samples=geometry.samples[idx], sample_part=geometry.sample_part[idx])
 
 
 @dataclass
@@ -50,12 +51,15 @@ class SourceIndex:
     """Sources prepared for a model.
 
     batch : all N sources padded (:class:`SourceBatch`); retrieval_points : (N, n, 3) float32 what E_R
-    sees of each source; centers : (N, D) float32 cached E_R centres (None until computed).
+    sees of each source; centers : (N, D) float32 cached E_R centres (None until computed);
+    scales : (N, D) float32 cached egocentric scales of a model with a source encoder (None for
+    auto-decoder models, whose scales are their table).
     """
 
     batch: SourceBatch
     retrieval_points: torch.Tensor
     centers: torch.Tensor = None
+    scales: torch.Tensor = None
 
     def __len__(self) -> int:
         return len(self.batch)
@@ -70,6 +74,8 @@ class SourceIndex:
         self.retrieval_points = self.retrieval_points.to(device)
         if self.centers is not None:
             self.centers = self.centers.to(device)
+        if self.scales is not None:
+            self.scales = self.scales.to(device)
         return self
 
     @classmethod
@@ -86,10 +92,16 @@ class SourceIndex:
 
     @torch.no_grad()
     def refresh_centers(self, model, chunk: int = 64) -> torch.Tensor:
-        """Recompute ``centers`` with the model's E_R (no gradient) and return them."""
+        """Recompute ``centers`` with the model's E_R (and, for a source encoder, ``scales``; no
+        gradient) and return the centres."""
         enc = model.retrieval
         out = [enc.embed(self.retrieval_points[i:i + chunk]) for i in range(0, len(self), chunk)]
         self.centers = torch.cat(out)
+        self.scales = None
+        if enc.encodes_sources:
+            ids = torch.arange(len(self), device=self.device)
+            self.scales = torch.cat([enc.source_scales(ids[i:i + chunk], take_sources(self.batch, ids[i:i + chunk]))
+                                     for i in range(0, len(self), chunk)])
         return self.centers
 
 
@@ -119,7 +131,7 @@ def retrieve(model, index: SourceIndex, targets: torch.Tensor, k: int = 5, chunk
     ids, d2s = [], []
     for i in range(0, len(pts), chunk):
         emb = model.retrieval.embed(pts[i:i + chunk])
-        d2 = model.retrieval.distance2(emb, index.centers)
+        d2 = model.retrieval.distance2(emb, index.centers, scales=index.scales)
         d, j = torch.topk(d2, min(k, len(index)), dim=1, largest=False)
         ids.append(j)
         d2s.append(d)

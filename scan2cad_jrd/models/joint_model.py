@@ -1,9 +1,12 @@
 """The jointly trained model: retrieval space + deformation network, saved as one safetensors file.
 
 The file's metadata holds the architecture (JSON), the ids of the sources the model was trained
-for (in order) and the checksum of their database: source codes and per-source scales are tied to
-those sources, so :func:`check_database` refuses a database whose ids or part counts differ. A
-checksum difference alone (e.g. the same generator seeds rebuilt with another numpy) is logged.
+for (in order) and the checksum of their database. With auto-decoder codes (the paper) the source
+codes and per-source scales are tied to those sources, so :func:`model_source_indices` refuses a
+database whose ids or part counts differ; a checksum difference alone (e.g. the same generator
+seeds rebuilt with another numpy) is logged. A model with a source encoder
+(``source_codes = "encoder"`` in its deformation config) computes the codes from the sources and
+serves every source of any database.
 """
 from __future__ import annotations
 
@@ -54,14 +57,21 @@ class JointModel(nn.Module):
         self.retrieval_config = retrieval_config
         self.deformation_config = deformation_config
         self.database_checksum = database_checksum
+        enc = deformation_config.source_encoder if deformation_config.encodes_sources else None
         self.retrieval = RetrievalSpace(deformation_config.n_sources, retrieval_config.dim,
                                         retrieval_config.encoder_widths, retrieval_config.encoder_head,
-                                        retrieval_config.norm)
+                                        retrieval_config.norm, source_encoder=enc)
         self.deformation = DeformationNetwork(deformation_config)
 
     @property
     def n_sources(self) -> int:
+        """Sources of the per-source tables (0 for an encoder model: it serves any sources)."""
         return self.deformation_config.n_sources
+
+    @property
+    def encodes_sources(self) -> bool:
+        """True when the source codes and scales come from source encoders (any database)."""
+        return self.deformation_config.encodes_sources
 
     def metadata(self, extra: Dict[str, str] = None) -> Dict[str, str]:
         meta = {
@@ -98,13 +108,18 @@ def read_joint_metadata(path: PathLike) -> Dict[str, str]:
 
 
 def model_source_indices(path: PathLike, database) -> list:
-    """Positions in ``database`` of the model's sources, in the model's order.
+    """Positions in ``database`` of the model's sources, in the model's order: every source of the
+    database, in database order, for an encoder model.
 
     Raises InputError (naming the model file) when a source is missing or its part count differs.
     """
     meta = read_joint_metadata(path)
+    dc = _meta_json(meta, "deformation_config", path)
+    if dc.get("source_codes") == "encoder":
+        if not len(database):
+            raise InputError(f"the database {getattr(database, 'path', '')} holds no sources", path)
+        return list(range(len(database)))
     ids = json.loads(meta.get("source_ids", "[]"))
-    dc = json.loads(meta["deformation_config"])
     if not ids:
         raise InputError("model file does not list its source ids", path)
     have = {sid: i for i, sid in enumerate(database.ids)}

@@ -9,6 +9,12 @@ Parameter layout: per part ``(cx, cy, cz, hx, hy, hz)``; flattened part-major to
 A sample ``x`` of part ``p`` has box-local coordinate ``u = (x - c_p) / h_p`` (componentwise; a
 degenerate axis with ``h = 0`` is given a minimum thickness by the database first), and deforms to
 ``x' = c'_p + h'_p * u``.
+
+For the source encoder (:mod:`scan2cad_jrd.models.source_encoder`) a source also carries its contact
+graph (``contacts``, pairs of touching parts) and ``part_samples``: a fixed number
+(:data:`PART_SAMPLES`) of box-local samples per part, chosen evenly from the part's samples without
+randomness and kept unchanged when a source is thinned to fewer samples (``dataclasses.replace``),
+so a source's codes do not depend on how many samples a training index keeps.
 """
 from __future__ import annotations
 
@@ -20,6 +26,23 @@ import torch
 
 from scan2cad_jrd.structures._checks import as_array
 
+#: box-local samples per part that the source encoder sees (``SourceGeometry.part_samples``)
+PART_SAMPLES = 32
+
+
+def part_sample_grid(local: np.ndarray, sample_part: np.ndarray, n_parts: int, k: int = PART_SAMPLES) -> np.ndarray:
+    """(n_parts, k, 3) float32: ``k`` box-local samples of each part, evenly spaced through the part's
+    samples in their stored order (repeated when a part has fewer than ``k``; zeros, the box centre,
+    for a part without samples). local : (S, 3); sample_part : (S,) int64."""
+    order = np.argsort(sample_part, kind="stable")
+    counts = np.bincount(sample_part, minlength=n_parts)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    pick = starts[:, None] + (np.arange(k)[None, :] * counts[:, None]) // k  # (P, k), inside each part
+    out = np.zeros((n_parts, k, 3), np.float32)
+    has = counts > 0
+    out[has] = local[order[pick[has]]]
+    return out
+
 
 @dataclass
 class SourceGeometry:
@@ -30,6 +53,9 @@ class SourceGeometry:
     default_params : (P, 6) float32 default ``(c, h)`` per part, ``h > 0``.
     projection : (6P, 6P) float32 orthogonal projection onto contact-preserving parameter changes.
     symmetry_plane : (4,) float32 ``(n, d)`` with ``n . x = d``, or None.
+    contacts : (C, 2) int64 pairs of touching parts (None: no contact graph known, i.e. none).
+    part_samples : (P, PART_SAMPLES, 3) float32 box-local samples per part for the source encoder
+        (None: computed from the samples by :func:`part_sample_grid`).
     """
 
     samples: np.ndarray
@@ -37,6 +63,8 @@ class SourceGeometry:
     default_params: np.ndarray
     projection: np.ndarray
     symmetry_plane: Optional[np.ndarray] = None
+    contacts: Optional[np.ndarray] = None
+    part_samples: Optional[np.ndarray] = None
 
     def __post_init__(self) -> None:
         self.samples = as_array("samples", self.samples, np.float32, (None, 3))
@@ -50,6 +78,13 @@ class SourceGeometry:
             raise ValueError(f"sample_part must index parts 0..{p - 1}")
         if self.symmetry_plane is not None:
             self.symmetry_plane = as_array("symmetry_plane", self.symmetry_plane, np.float32, (4,))
+        self.contacts = as_array("contacts", np.zeros((0, 2)) if self.contacts is None else self.contacts,
+                                 np.int64, (None, 2))
+        if len(self.contacts) and (self.contacts.min() < 0 or self.contacts.max() >= p):
+            raise ValueError(f"contacts must index parts 0..{p - 1}")
+        if self.part_samples is None:
+            self.part_samples = part_sample_grid(self.samples_local(), self.sample_part, p)
+        self.part_samples = as_array("part_samples", self.part_samples, np.float32, (p, PART_SAMPLES, 3))
 
     @property
     def n_parts(self) -> int:
@@ -70,7 +105,9 @@ class SourceBatch:
     default_params : (B, P, 6) float32 (padded parts: c = 0, h = 1);
     part_mask : (B, P) bool, True for real parts; n_parts : (B,) int64;
     projection : (B, 6P, 6P) float32 (zero on padded rows/columns);
-    symmetry_plane : (B, 4) float32; has_symmetry : (B,) bool.
+    symmetry_plane : (B, 4) float32; has_symmetry : (B,) bool;
+    adjacency : (B, P, P) bool contact graph (symmetric, False on padded parts);
+    part_samples : (B, P, PART_SAMPLES, 3) float32 box-local samples per part (zero on padded parts).
     """
 
     samples: torch.Tensor
@@ -82,6 +119,8 @@ class SourceBatch:
     projection: torch.Tensor
     symmetry_plane: torch.Tensor
     has_symmetry: torch.Tensor
+    adjacency: torch.Tensor
+    part_samples: torch.Tensor
 
     def __len__(self) -> int:
         return self.samples.shape[0]
@@ -111,11 +150,16 @@ def collate_sources(sources: Sequence[SourceGeometry], max_parts: Optional[int] 
     mask = np.zeros((b, p), bool)
     sym = np.zeros((b, 4), np.float32)
     has_sym = np.zeros(b, bool)
+    adj = np.zeros((b, p, p), bool)
+    part_samples = np.zeros((b, p, PART_SAMPLES, 3), np.float32)
     for i, g in enumerate(sources):
         k = g.n_parts
         default[i, :k] = g.default_params
         proj[i, : 6 * k, : 6 * k] = g.projection
         mask[i, :k] = True
+        adj[i, g.contacts[:, 0], g.contacts[:, 1]] = True
+        adj[i, g.contacts[:, 1], g.contacts[:, 0]] = True
+        part_samples[i, :k] = g.part_samples
         if g.symmetry_plane is not None:
             sym[i] = g.symmetry_plane
             has_sym[i] = True
@@ -129,7 +173,9 @@ def collate_sources(sources: Sequence[SourceGeometry], max_parts: Optional[int] 
         projection=torch.from_numpy(proj),
         symmetry_plane=torch.from_numpy(sym),
         has_symmetry=torch.from_numpy(has_sym),
+        adjacency=torch.from_numpy(adj),
+        part_samples=torch.from_numpy(part_samples),
     )
 
 
-__all__: List[str] = ["SourceGeometry", "SourceBatch", "collate_sources"]
+__all__: List[str] = ["PART_SAMPLES", "part_sample_grid", "SourceGeometry", "SourceBatch", "collate_sources"]

@@ -149,7 +149,9 @@ class JointTrainer:
         if self.cache.needs_refresh(step):
             self.cache.update(self.index.refresh_centers(self.model), step)
         with torch.no_grad():
-            d2_all = self.model.retrieval.distance2(self.model.retrieval.embed(tgt_r), self.cache.centers)
+            # an encoder model's scales are cached with the centres (index.scales); a table's are live
+            d2_all = self.model.retrieval.distance2(self.model.retrieval.embed(tgt_r), self.cache.centers,
+                                                    scales=self.index.scales)
         uniform = self.config.sampling == "uniform" or step < self.config.warmup_steps
         cand = sample_candidates(d2_all, self.config.k, self.config.sigma0, self.gen, uniform=uniform)
         return cand, d2_all.gather(1, cand)
@@ -180,8 +182,11 @@ class JointTrainer:
                 _, fit = self._fit(code, flat, sub, gt_rep)
             uniq, inv = torch.unique(flat, return_inverse=True)
             centers = self.model.retrieval.embed(self.index.retrieval_points[uniq])[inv].view(b, k, -1)
+            scales = None
+            if self.model.retrieval.encodes_sources:  # fresh scales of the candidates, with gradient
+                scales = self.model.retrieval.source_scales(uniq, take_sources(self.index.batch, uniq))[inv].view(b, k, -1)
             emb = self.model.retrieval.embed(tgt_r)
-            d2 = self.model.retrieval.distance2(emb, centers, cand)
+            d2 = self.model.retrieval.distance2(emb, centers, cand, scales=scales)
             loss = embedding_loss(d2, fit.view(b, k), cfg.sigma0 ** 2, cfg.sigma_fit)
             self.opt_r.zero_grad(set_to_none=True)
             loss.backward()

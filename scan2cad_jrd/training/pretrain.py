@@ -186,7 +186,7 @@ def pretrain_deformation(
     if len(sources) == 0:
         raise ValueError("pretrain_deformation needs at least one source (got 0)")
     parts = tuple(int(s.n_parts) for s in sources)
-    if parts != model.config.n_parts:
+    if not model.config.encodes_sources and parts != model.config.n_parts:
         raise ValueError(
             f"the sources' part counts do not match the model's n_parts "
             f"({len(parts)} sources vs {model.config.n_sources} in the model)"
