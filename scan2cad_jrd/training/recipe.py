@@ -2,9 +2,12 @@
 
 Steps (each logged, each written under ``out_dir`` with fixed names):
 
-1. the source database (default procedural one, or a given file);
+1. the source database (default procedural one, or a given file: ``scan2cad train PRESET --db DB.h5``
+   or the preset key ``data.database``);
 2. target splits made from generator shapes whose seeds are disjoint from the database's
-   (train / validation / test fixed by seed, cached as ``targets_<split>.npz``);
+   (train / validation / test fixed by seed, cached as ``targets_<split>.npz``), plus, for a given
+   database, copies of its held-out sources (a share ``data.held_out`` of each category, never used
+   as sources; :mod:`~scan2cad_jrd.training.held_out`);
 3. DF pre-training of the deformation network on random source–target pairs (complete targets);
 4. joint training (alternating retrieval / deformation updates, soft retrieval, optional IDO);
 5. the model (``model.safetensors``), its resolved config (``recipe.json``) and logs.
@@ -22,12 +25,15 @@ import numpy as np
 import torch
 
 from scan2cad_jrd.config.loader import load_config
-from scan2cad_jrd.errors import PathLike
+from scan2cad_jrd.database.store import SourceDatabase
+from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.io.atomic import atomic_path, write_json_atomic
 from scan2cad_jrd.models.deformation import DeformationConfig, DeformationNetwork, n_parts_of
 from scan2cad_jrd.models.inference import SourceIndex, subsample_geometry
 from scan2cad_jrd.models.joint_model import JointModel, RetrievalConfig, save_joint_model
+from scan2cad_jrd.models.source_encoder import SourceEncoderConfig, check_source_codes
 from scan2cad_jrd.presets import TRAINING, resolve_preset
+from scan2cad_jrd.training.held_out import held_out_split
 from scan2cad_jrd.training.joint import JointConfig, train_joint
 from scan2cad_jrd.training.pretrain import PretrainConfig, pretrain_deformation
 from scan2cad_jrd.training.targets import TargetConfig, TargetSet, make_targets
@@ -44,9 +50,13 @@ class DataConfig:
 
     database : path of a built database, or "" for the default procedural one
         (``n_per_category`` per category, generator seed ``database_seed``).
-    categories : target (and default-database) categories.
-    n_train, n_val, n_test : targets per category in each split.
+    categories : generated-target (and default-database) categories.
+    n_train, n_val, n_test : generated targets per category in each split.
     max_sources : keep only the first N sources per category (0: all) — the database-size study.
+    held_out : with a given ``database``, the share of each category's sources held out as targets
+        (not sources); they are dealt to the train / val / test splits (seeded by ``database_seed``).
+    held_out_copies : targets made from each held-out source (jittered copies; complete or partial
+        scans by ``targets.partial_fraction``).
     """
 
     database: str = ""
@@ -57,7 +67,14 @@ class DataConfig:
     n_val: int = 30
     n_test: int = 50
     max_sources: int = 0
+    held_out: float = 0.2
+    held_out_copies: int = 4
     targets: TargetConfig = TargetConfig()
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.held_out < 1.0 or self.held_out_copies < 1:
+            raise ValueError(f"held_out must be in [0, 1) and held_out_copies >= 1, got {self.held_out}, "
+                             f"{self.held_out_copies}")
 
 
 @dataclass(frozen=True)
@@ -70,7 +87,10 @@ class RecipeConfig:
     scale (see :class:`~scan2cad_jrd.models.deformation.DeformationConfig`; its part counts come
     from the database). train_source_samples : source samples used while training (0: all the
     database holds; the saved model works with any number). threads : torch CPU threads (0: torch's
-    default).
+    default). source_codes : "auto_decoder" (the paper: learned per-source codes and scales, the
+    model serves its training sources) or "encoder" (computed from each source by
+    :mod:`~scan2cad_jrd.models.source_encoder`; the model serves any database);
+    source_encoder : the encoder's architecture (table ``[source_encoder]``).
     """
 
     name: str = "cpu_small"
@@ -83,6 +103,11 @@ class RecipeConfig:
     pretrain: PretrainConfig = PretrainConfig(steps=500, progress=False)
     joint: JointConfig = JointConfig()
     threads: int = 0
+    source_codes: str = "auto_decoder"
+    source_encoder: SourceEncoderConfig = SourceEncoderConfig()
+
+    def __post_init__(self) -> None:
+        check_source_codes(self.source_codes)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -104,7 +129,6 @@ def load_recipe(preset: PathLike, overrides: Optional[Mapping[str, Any]] = None)
 def open_database(data: DataConfig, cache_dir=None):
     """The source database of a recipe."""
     from scan2cad_jrd.database.default import default_database
-    from scan2cad_jrd.database.store import SourceDatabase
 
     if data.database:
         return SourceDatabase.open(data.database)
@@ -112,21 +136,53 @@ def open_database(data: DataConfig, cache_dir=None):
                             categories=data.categories)
 
 
+def _first_per_category(rows: np.ndarray, categories: Sequence[str], max_sources: int) -> np.ndarray:
+    """The first ``max_sources`` of ``rows`` in each category (all when 0), sorted."""
+    rows = np.asarray(rows, np.int64)
+    if max_sources <= 0:
+        return np.sort(rows)
+    cats = np.asarray(categories)[rows]
+    return np.sort(np.concatenate([rows[cats == c][:max_sources] for c in dict.fromkeys(cats.tolist())]))
+
+
 def source_subset(db, max_sources: int) -> np.ndarray:
     """Indices of the first ``max_sources`` sources of each category (all when 0), in database order."""
-    cats = np.asarray(db.categories)
-    if max_sources <= 0:
-        return np.arange(len(cats))
-    keep = np.concatenate([np.flatnonzero(cats == c)[:max_sources] for c in dict.fromkeys(cats)])
-    return np.sort(keep)
+    return _first_per_category(np.arange(len(db)), db.categories, max_sources)
+
+
+def database_split(data: DataConfig, db) -> dict:
+    """:func:`~scan2cad_jrd.training.held_out.held_out_split` of a recipe's given database
+    (``data.database``); the default procedural database holds nothing out (its targets are
+    generated shapes)."""
+    if not data.database:
+        return {"sources": np.arange(len(db)), "train": np.zeros(0, np.int64), "val": np.zeros(0, np.int64),
+                "test": np.zeros(0, np.int64)}
+    return held_out_split(db.categories, data.held_out, data.database_seed)
+
+
+def training_sources(data: DataConfig, db) -> np.ndarray:
+    """Database rows that a recipe trains with as sources: of those not held out as targets, the
+    first ``max_sources`` per category (all when 0)."""
+    keep = _first_per_category(database_split(data, db)["sources"], db.categories, data.max_sources)
+    if len(keep) == 0:
+        raise InputError("no sources left to train with", data.database or None)
+    return keep
 
 
 def split_shapes(data: DataConfig, split: str):
-    """Generator shapes of a split (seeds disjoint from the database and the other splits)."""
+    """Target shapes of a split: generator shapes (seeds disjoint from the database and the other
+    splits) and, with a given database, ``held_out_copies`` of each of its sources held out for the split."""
     from scan2cad_jrd.synth.furniture import generate_many
 
     n = {"train": data.n_train, "val": data.n_val, "test": data.n_test}[split]
-    return generate_many(list(data.categories), n, SPLIT_SEEDS[split] + data.database_seed)
+    shapes = list(generate_many(list(data.categories), n, SPLIT_SEEDS[split] + data.database_seed)) if n else []
+    if data.database:
+        db = SourceDatabase.open(data.database)
+        shapes += [db.get(int(i)) for i in database_split(data, db)[split]] * data.held_out_copies
+    if not shapes:
+        raise InputError(f"the {split} split has no target shapes (n_{split} = 0 and no held-out sources)",
+                         data.database or None)
+    return shapes
 
 
 def load_or_make_targets(data: DataConfig, split: str, folder: Path, targets: Optional[TargetConfig] = None) -> TargetSet:
@@ -134,7 +190,13 @@ def load_or_make_targets(data: DataConfig, split: str, folder: Path, targets: Op
     import hashlib
 
     tcfg = targets or data.targets
-    key = json.dumps({"data": asdict(data), "targets": asdict(tcfg), "split": split}, sort_keys=True, default=str)
+    key = {"data": asdict(data), "targets": asdict(tcfg), "split": split}
+    if data.database:  # the same path may hold another database later
+        key["database_checksum"] = SourceDatabase.open(data.database).checksum
+    else:  # the held-out settings apply to given databases only (and keep older cache keys valid)
+        for name in ("held_out", "held_out_copies"):
+            del key["data"][name]
+    key = json.dumps(key, sort_keys=True, default=str)
     path = folder / f"targets_{split}_{hashlib.sha256(key.encode()).hexdigest()[:10]}.npz"
     if path.is_file():
         with np.load(path, allow_pickle=False) as z:
@@ -150,8 +212,11 @@ def load_or_make_targets(data: DataConfig, split: str, folder: Path, targets: Op
 
 
 def new_model(recipe: RecipeConfig, geometries: Sequence, checksum: str) -> JointModel:
-    dc = DeformationConfig(n_parts=n_parts_of(geometries), encoder_widths=recipe.encoder_widths,
-                           encoder_head=recipe.encoder_head, alpha=recipe.alpha)
+    """A freshly initialised model for ``geometries`` (an encoder model has no per-source table)."""
+    encoder = recipe.source_codes == "encoder"
+    dc = DeformationConfig(n_parts=() if encoder else n_parts_of(geometries), encoder_widths=recipe.encoder_widths,
+                           encoder_head=recipe.encoder_head, alpha=recipe.alpha, source_codes=recipe.source_codes,
+                           source_encoder=recipe.source_encoder)
     return JointModel(recipe.retrieval, dc, checksum)
 
 
@@ -175,7 +240,7 @@ def run_recipe(recipe: RecipeConfig, out_dir, cache_dir=None, init_deformation: 
     secs = {}
     t = time.perf_counter()
     db = open_database(recipe.data, cache_dir)
-    keep = source_subset(db, recipe.data.max_sources)
+    keep = training_sources(recipe.data, db)
     geoms = db.geometries(keep.tolist())
     secs["database"] = time.perf_counter() - t
     t = time.perf_counter()
