@@ -1,10 +1,18 @@
-"""`scan2cad db ...`: build, inspect and preview source databases."""
+"""`scan2cad db ...`: build, inspect, preview source databases, and adapt a model to one."""
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Optional
 
+import torch
 import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from scan2cad_jrd.database.store import SourceDatabase
+from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.models.default import default_model_path
+from scan2cad_jrd.training.adapt import AdaptConfig, AdaptProgress, adapt_model
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -93,3 +101,57 @@ def preview(
     labels = [f"{s.source_id} ({s.category}, {s.n_parts} parts)" for s in sources]
     contact_sheet(sources, output, labels=labels, title=f"{database.name}: {len(sources)} of {len(db)} sources")
     typer.echo(f"{output}: {len(sources)} of {len(db)} sources")
+
+
+def _adapt_bar() -> tuple:
+    """A rich progress bar for :func:`adapt_model` and the callback that drives it."""
+    bar = Progress(TextColumn("{task.description:<8}"), BarColumn(), MofNCompleteColumn(),
+                   TextColumn("loss {task.fields[loss]:.4g}  val {task.fields[val]:.4g}  best {task.fields[best]:.4g}"),
+                   TimeElapsedColumn(), TimeRemainingColumn())
+    tasks = {}
+
+    def update(p: AdaptProgress) -> None:
+        if p.stage not in tasks:
+            tasks[p.stage] = bar.add_task(p.stage, total=p.total, loss=float("nan"), val=float("nan"),
+                                          best=float("nan"))
+        bar.update(tasks[p.stage], completed=p.done, total=p.total, loss=p.loss, val=p.val, best=p.best_val)
+
+    return bar, update
+
+
+@app.command("adapt")
+def adapt(
+    database: Path = typer.Argument(..., help="Database file (`scan2cad db build`)."),
+    model: Optional[Path] = typer.Option(None, "--model", help="Model to adapt (default: the bundled one)."),
+    output: Path = typer.Option(..., "--output", "-o", help="Adapted model file to write (.safetensors)."),
+    steps: int = typer.Option(AdaptConfig.steps, "--steps", help="Fitting steps at most."),
+    max_minutes: float = typer.Option(AdaptConfig.max_seconds / 60, "--max-minutes",
+                                      help="Wall-clock bound of the fitting (0: none)."),
+    targets_per_source: int = typer.Option(AdaptConfig.targets_per_source, "--targets-per-source",
+                                           help="Targets (complete / virtual partial scans) made from each source."),
+    known: str = typer.Option(AdaptConfig.known_sources, "--known",
+                              help="Auto-decoder models: keep or refit the codes of sources the model already has."),
+    seed: int = typer.Option(AdaptConfig.seed, "--seed", help="Seed of the targets and the fitting."),
+    threads: int = typer.Option(0, "--threads", help="torch CPU threads (0: torch's default)."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """Fit only what is per-source (new sources' codes, or a small fine-tune of a source encoder) so the
+    model serves DATABASE, on targets made from the database's own sources; the rest stays frozen."""
+    try:
+        config = AdaptConfig(steps=steps, max_seconds=60.0 * max_minutes, targets_per_source=targets_per_source,
+                             known_sources=known, seed=seed)
+    except ValueError as e:
+        raise InputError(str(e)) from e
+    if threads > 0:
+        torch.set_num_threads(threads)
+    db = SourceDatabase.open(database)
+    model_path = default_model_path() if model is None else model
+    bar, update = _adapt_bar()
+    with bar if not quiet else contextlib.nullcontext():
+        res = adapt_model(model_path, db, config, output, progress=None if quiet else update)
+    r = res.report
+    typer.echo(f"{res.path}: {r.mode} model adapted to {database} ({r.n_sources} sources, {r.n_fitted} fitted, "
+               f"{r.steps} steps, stopped by {r.stopped})")
+    typer.echo(f"validation chamfer x1e-2: {100 * r.val_before:.3f} -> {100 * r.val_after:.3f}; "
+               f"{r.target_seconds:.0f} s targets + {r.fit_seconds:.0f} s fitting "
+               f"({r.minutes_per_100_sources():.1f} min per 100 sources)")

@@ -7,6 +7,7 @@ from typing import List, Optional
 import typer
 
 from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.models.serving import check_model_serves_database
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -69,6 +70,8 @@ def run(
     from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
 
     ex = _executor(executor, workers, scheduler)
+    if db is not None:  # a model that cannot serve the database fails here, once, not on every item
+        check_model_serves_database(model, db)
     options = RunOptions(force=force, progress=not quiet, resources={"database": db, "model": model})
     result = run_batch(inputs, out, pipeline=pipeline, executor=ex, options=options)
     _print_summary(result, quiet)
