@@ -28,10 +28,9 @@ class ServingCheck(NamedTuple):
 
 
 def _what_to_do(model: Path, db: Path) -> str:
-    return (f"adapt the model to the database with `scan2cad db adapt {db} --model {model} -o ADAPTED.safetensors`, "
-            f"or train one on it with `scan2cad train cpu_small --db {db} -o OUT` (a preset with "
-            "source_codes = \"encoder\" gives a model that serves any database), or pass the database the "
-            "model was trained with")
+    return (f"Adapt the model to it: `scan2cad db adapt {db} --model {model} -o ADAPTED.safetensors`; or train "
+            f"a model on it: `scan2cad train cpu_small --db {db} -o OUT` (with source_codes = \"encoder\" in the "
+            "preset the model serves any database)")
 
 
 def check_model_serves_database(model_path: Optional[PathLike], db_path: PathLike, verify: bool = True) -> ServingCheck:
@@ -54,8 +53,8 @@ def check_model_serves_database(model_path: Optional[PathLike], db_path: PathLik
     try:
         positions = model_source_indices(model_path, database)
     except InputError as e:
-        raise InputError(f"model {model_path} cannot serve database {db_path}: {e.reason}. "
-                         f"{_what_to_do(model_path, db_path)}", model_path) from e
+        raise InputError(f"cannot serve the source database {db_path}: {e.reason}. {_what_to_do(model_path, db_path)}",
+                         model_path) from e
     return ServingCheck(mode, len(positions), len(database))
 
 
