@@ -32,8 +32,8 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
-
 from bench_paper_tables import Preset, _machine, base_recipe, bootstrap_ratio
+
 from scan2cad_jrd.database.build import build_database
 from scan2cad_jrd.database.store import SourceDatabase
 from scan2cad_jrd.errors import InputError

@@ -28,7 +28,7 @@ from scan2cad_jrd.config.loader import load_config
 from scan2cad_jrd.database.store import SourceDatabase
 from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.io.atomic import atomic_path, write_json_atomic
-from scan2cad_jrd.models.deformation import DeformationConfig, DeformationNetwork, n_parts_of
+from scan2cad_jrd.models.deformation import DeformationConfig, n_parts_of
 from scan2cad_jrd.models.inference import SourceIndex, subsample_geometry
 from scan2cad_jrd.models.joint_model import JointModel, RetrievalConfig, save_joint_model
 from scan2cad_jrd.models.source_encoder import SourceEncoderConfig, check_source_codes

@@ -11,8 +11,13 @@ import torch
 from scan2cad_jrd.geometry.deform import take_sources
 from scan2cad_jrd.models.deformation import DeformationConfig, DeformationNetwork
 from scan2cad_jrd.models.inference import SourceIndex, deform, retrieve, subsample_geometry
-from scan2cad_jrd.models.joint_model import (JointModel, RetrievalConfig, load_joint_model, model_source_indices,
-                                             save_joint_model)
+from scan2cad_jrd.models.joint_model import (
+    JointModel,
+    RetrievalConfig,
+    load_joint_model,
+    model_source_indices,
+    save_joint_model,
+)
 from scan2cad_jrd.models.source_encoder import SourceEncoder, SourceEncoderConfig
 from scan2cad_jrd.structures.source_batch import PART_SAMPLES, collate_sources, part_sample_grid
 from scan2cad_jrd.training.sampling import box_source_geometry

@@ -15,8 +15,14 @@ from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.geometry.chamfer import chamfer_distance
 from scan2cad_jrd.models.deformation import DeformationConfig, n_parts_of
 from scan2cad_jrd.models.inference import SourceIndex, deform, retrieve
-from scan2cad_jrd.models.joint_model import (JointModel, RetrievalConfig, load_joint_model, model_source_indices,
-                                             read_joint_metadata, save_joint_model)
+from scan2cad_jrd.models.joint_model import (
+    JointModel,
+    RetrievalConfig,
+    load_joint_model,
+    model_source_indices,
+    read_joint_metadata,
+    save_joint_model,
+)
 from scan2cad_jrd.models.source_encoder import SourceEncoderConfig
 from scan2cad_jrd.training.adapt import AdaptConfig, adapt_model, database_targets
 from scan2cad_jrd.training.held_out import held_out_split
