@@ -128,7 +128,8 @@ def model_source_indices(path: PathLike, database) -> list:
         raise InputError(f"model was trained for sources the database lacks ({len(missing)} missing, "
                          f"e.g. {missing[:3]}); use the database it was trained with", path)
     pos = [have[sid] for sid in ids]
-    n_parts = [database.geometry(i).n_parts for i in pos]
+    index = getattr(database, "index", None)  # a SourceDatabase's index has the part counts: no array reads
+    n_parts = [int(index[i]["n_parts"]) if index is not None else database.geometry(i).n_parts for i in pos]
     if n_parts != list(dc["n_parts"]):
         raise InputError("the database's sources have other part counts than the model was trained for", path)
     if meta.get("database_checksum") and meta["database_checksum"] != database.checksum:

@@ -3,8 +3,10 @@ pipeline (the IKEA database from the shared data when present)."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 import torch
@@ -16,7 +18,11 @@ from scan2cad_jrd.database.store import SourceDatabase
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.models.deformation import DeformationConfig, n_parts_of
 from scan2cad_jrd.models.inference import SourceIndex
-from scan2cad_jrd.models.joint_model import JointModel, RetrievalConfig, save_joint_model
+from scan2cad_jrd.models.joint_model import (
+    JointModel,
+    RetrievalConfig,
+    save_joint_model,
+)
 from scan2cad_jrd.models.serving import check_model_serves_database
 from scan2cad_jrd.models.source_encoder import SourceEncoderConfig
 from scan2cad_jrd.pipeline.artifacts import read_results
@@ -82,6 +88,13 @@ def test_check_reports_a_corrupt_database_and_a_bad_model(files, tmp_path):
     with pytest.raises(InputError, match="broken.h5") as e:
         check_model_serves_database(models["encoder"], broken)
     assert "db build" in str(e.value)
+    damaged = tmp_path / "damaged.h5"  # readable, index intact, one source's samples changed
+    shutil.copy(db.path, damaged)
+    with h5py.File(damaged, "r+") as f:
+        grp = f["sources"][SourceDatabase.open(db.path).index[1]["group"]]
+        grp["samples"][0, 0] += 0.5
+    with pytest.raises(InputError, match="damaged.h5.*checksum mismatch in source"):
+        check_model_serves_database(models["encoder"], damaged)
     junk = tmp_path / "junk.safetensors"
     junk.write_bytes(b"not a model")
     with pytest.raises(InputError, match="junk.safetensors"):
