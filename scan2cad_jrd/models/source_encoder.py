@@ -8,7 +8,9 @@ to the source's geometry as the :class:`~scan2cad_jrd.structures.SourceBatch` ca
 1. **parts** — a PointNet shared by all parts: per-part samples in box-local coordinates ``u``
    (``SourceBatch.part_samples``, (B, P, K, 3)) together with their canonical positions
    ``c + h ⊙ u`` go through a per-point MLP, max-pooled over the K samples; the pooled feature and
-   the box ``(c, h)`` give the part feature (B, P, W);
+   the box ``(c, h)`` give the part feature (B, P, W) (no normalisation layers up to here: with
+   LayerNorms after every linear layer, a one-seed run of ``benchmarks/bench_source_codes.py``'s
+   budget gave a 1.2x worse "Ours" chamfer on complete targets than without);
 2. **contacts** — ``rounds`` of message passing over the contact graph (``SourceBatch.adjacency``):
    each part adds an MLP of ``[itself, mean of its contact neighbours, mean of all parts]``
    (residual, LayerNorm), so parts know what they touch and the shape they belong to;
@@ -16,8 +18,9 @@ to the source's geometry as the :class:`~scan2cad_jrd.structures.SourceBatch` ca
    feature with the pooled shape feature → a linear map → its part code (B, P, Dp).
 
 Everything is batched over sources and parts with masks; padded parts never reach a real part's
-result, so padding a source with extra parts does not change its codes. Norms are per vector
-(LayerNorm), never over the batch, so a source has the same codes alone or in any batch.
+result, so padding a source with extra parts does not change its codes. The only norms (in the
+message-passing rounds) are per vector (LayerNorm), never over the batch, so a source has the same
+codes alone or in any batch.
 
 The deformation network uses one encoder for its global and part codes; the retrieval space a
 second one (global output only, its last layer zero-initialised so every scale starts at
@@ -80,7 +83,7 @@ class SourceCodes(NamedTuple):
 def _mlp(c_in: int, widths: Tuple[int, ...]) -> Tuple[nn.Sequential, int]:
     layers = []
     for c in widths:
-        layers += [nn.Linear(c_in, c), nn.LayerNorm(c), nn.ReLU(inplace=True)]
+        layers += [nn.Linear(c_in, c), nn.ReLU(inplace=True)]
         c_in = c
     return nn.Sequential(*layers), c_in
 
@@ -120,7 +123,7 @@ class SourceEncoder(nn.Module):
         self.config = config
         self.point_mlp, c = _mlp(6, config.point_widths)
         w = config.part_width
-        self.part_in = nn.Sequential(nn.Linear(c + 6, w), nn.LayerNorm(w), nn.ReLU(inplace=True))
+        self.part_in = nn.Sequential(nn.Linear(c + 6, w), nn.ReLU(inplace=True))
         self.rounds = nn.ModuleList(_Round(w) for _ in range(config.rounds))
         head, c_head = _mlp(2 * w, config.head)
         self.global_head = nn.Sequential(head, nn.Linear(c_head, global_dim))
