@@ -43,7 +43,12 @@ from scan2cad_jrd.models.joint_model import load_joint_model
 from scan2cad_jrd.models.serving import check_model_serves_database
 from scan2cad_jrd.paths import cache_root, shared_root
 from scan2cad_jrd.training.adapt import AdaptConfig, adapt_model
-from scan2cad_jrd.training.evaluate import EvalConfig, TrackReport, evaluate_joint_model, make_test_tracks
+from scan2cad_jrd.training.evaluate import (
+    EvalConfig,
+    TrackReport,
+    evaluate_joint_model,
+    make_test_tracks,
+)
 from scan2cad_jrd.training.held_out import held_out_split
 from scan2cad_jrd.training.joint import JointConfig
 from scan2cad_jrd.training.recipe import RecipeConfig, run_recipe
@@ -154,11 +159,11 @@ def _fmt(v: Optional[float]) -> str:
 
 
 def write_markdown(path: Path, args, budget: Preset, proc: Dict[str, List[dict]], ikea: Optional[dict],
-                   seconds: float) -> None:
+                   seconds: float, command: str, machine: str) -> None:
     seeds = list(args.seeds)
     lines = ["# Source codes: encoder vs auto-decoder, and serving unseen databases (bench_source_codes.py)", "",
-             f"- **command**: {' '.join(['.venv/bin/python'] + [shlex.quote(a) for a in sys.argv])}",
-             f"- **machine**: {_machine()}",
+             f"- **command**: {command}",
+             f"- **machine**: {machine}",
              f"- **budget** (both modes the same): {json.dumps(asdict(budget), sort_keys=True)}; training targets "
              f"{int(100 * args.partial_fraction)}% virtual partial scans; σ0 0.5; default source-encoder architecture",
              f"- **seeds**: {seeds}" + ("" if len(seeds) >= 3 else " — fewer than 3 seeds: provisional"),
@@ -200,12 +205,16 @@ def write_markdown(path: Path, args, budget: Preset, proc: Dict[str, List[dict]]
         for name, r in ikea["rows"].items():
             lines.append(f"| {name} | {_fmt(r['complete']['mean'])} | {_fmt(r['partial']['mean'])} |")
         lines += ["", "Adaptation (`db adapt`, library call; targets from the kept sources, 2 per source; 2 CPU "
-                  "cores shared with other work — times are upper bounds):", ""]
+                  "cores shared with other work — times are upper bounds). Making the targets grows with the "
+                  "number of sources, the fitting with the steps (a fixed count here, with validation over all "
+                  "sources every 25 steps); minutes per 100 sources extrapolate both linearly:", ""]
         for name, a in ikea["adapt"].items():
             lines.append(f"- {name}: {a['steps']} steps (stopped by {a['stopped']}), {a['n_fitted']} of "
                          f"{a['n_sources']} sources fitted, validation chamfer ×10⁻² {_fmt(a['val_before'])} → "
-                         f"{_fmt(a['val_after'])}; {a['target_seconds']:.0f} s targets + {a['fit_seconds']:.0f} s "
-                         f"fitting = **{a['minutes_per_100_sources']:.1f} min per 100 sources**")
+                         f"{_fmt(a['val_after'])}; {a['target_seconds']:.0f} s targets "
+                         f"({100 * a['target_seconds'] / a['n_sources']:.0f} s per 100 sources) + "
+                         f"{a['fit_seconds']:.0f} s fitting ({a['fit_seconds'] / max(1, a['steps']):.2f} s per step) = "
+                         f"**{a['minutes_per_100_sources']:.1f} min per 100 sources**")
     lines += ["", "Chamfer: squared nearest-neighbour distances, mean per direction, both directions summed, "
               f"{budget.target_points} points; tables ×10⁻². Ratios below 1 favour the encoder."]
     write_text_atomic(path, "\n".join(lines) + "\n")
@@ -228,6 +237,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--ikea-copies", type=int, default=4)
     ap.add_argument("--adapt-steps", type=int, default=150)
     ap.add_argument("--no-write", action="store_true")
+    ap.add_argument("--render", type=Path, default=None,
+                    help="only write the Markdown again from a run's bench_source_codes.json")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     for name in ("scan2cad_jrd.database", "scan2cad_jrd.training.pretrain"):
@@ -237,6 +248,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             "n_per_category": args.n_per_category, "n_train": args.n_train, "n_test": args.n_test}
     budget = replace(BUDGET, **{k: v for k, v in over.items() if v is not None})
     budget = replace(budget, db_sizes=(budget.n_per_category,))
+    if args.render is not None:
+        saved = json.loads(args.render.read_text())
+        run_args = argparse.Namespace(**saved["args"])
+        write_markdown(RESULTS_MD, run_args, Preset(**saved["budget"]), saved["procedural"], saved["ikea"],
+                       saved["seconds"], saved["command"], saved["machine"])
+        log.info("wrote %s from %s", RESULTS_MD, args.render)
+        return 0
     work = args.work or Path(tempfile.mkdtemp(prefix="bench_codes_", dir=cache_root(args.cache)))
     work.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -255,9 +273,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     else:
         log.warning("no IKEA models at %s: the zero-shot study is skipped", ikea_dir)
     seconds = time.perf_counter() - t0
-    (work / "bench_source_codes.json").write_text(json.dumps({"procedural": proc, "ikea": ikea}, default=str))
+    command = " ".join([".venv/bin/python"] + [shlex.quote(a) for a in sys.argv])
+    machine = _machine()
+    saved = {"procedural": proc, "ikea": ikea, "seconds": seconds, "command": command, "machine": machine,
+             "budget": asdict(budget), "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}}
+    (work / "bench_source_codes.json").write_text(json.dumps(saved, default=str))
     if not args.no_write:
-        write_markdown(RESULTS_MD, args, budget, proc, ikea, seconds)
+        write_markdown(RESULTS_MD, args, budget, proc, ikea, seconds, command, machine)
         log.info("wrote %s", RESULTS_MD)
     return 0
 
