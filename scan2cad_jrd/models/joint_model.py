@@ -107,15 +107,18 @@ def read_joint_metadata(path: PathLike) -> Dict[str, str]:
     return meta
 
 
-def model_source_indices(path: PathLike, database) -> list:
+def model_source_indices(path: PathLike, database, listed_only: bool = False) -> list:
     """Positions in ``database`` of the model's sources, in the model's order: every source of the
-    database, in database order, for an encoder model.
+    database, in database order, for an encoder model (``listed_only``: only the sources its file
+    lists, i.e. those it was trained or adapted with — an evaluation on a database whose held-out
+    sources are the test targets must not offer them as sources).
 
     Raises InputError (naming the model file) when a source is missing or its part count differs.
     """
     meta = read_joint_metadata(path)
     dc = _meta_json(meta, "deformation_config", path)
-    if dc.get("source_codes") == "encoder":
+    encoder = dc.get("source_codes") == "encoder"
+    if encoder and not listed_only:
         if not len(database):
             raise InputError(f"the database {getattr(database, 'path', '')} holds no sources", path)
         return list(range(len(database)))
@@ -130,7 +133,7 @@ def model_source_indices(path: PathLike, database) -> list:
     pos = [have[sid] for sid in ids]
     index = getattr(database, "index", None)  # a SourceDatabase's index has the part counts: no array reads
     n_parts = [int(index[i]["n_parts"]) if index is not None else database.geometry(i).n_parts for i in pos]
-    if n_parts != list(dc["n_parts"]):
+    if not encoder and n_parts != list(dc["n_parts"]):
         raise InputError("the database's sources have other part counts than the model was trained for", path)
     if meta.get("database_checksum") and meta["database_checksum"] != database.checksum:
         logger.warning("%s: database checksum %s differs from the training database %s (same source ids "

@@ -593,7 +593,7 @@ def load_model_for_eval(path, cache_dir=None) -> LoadedModel:
         raise InputError(f"unreadable recipe metadata ({e})", path) from e
     recipe = config_from_mapping(RecipeConfig, recipe_json, path, "recipe")
     db = open_database(recipe.data, cache_dir)
-    keep = np.asarray(model_source_indices(path, db), np.int64)
+    keep = np.asarray(model_source_indices(path, db, listed_only=True), np.int64)
     model = load_joint_model(path)
     geoms = db.geometries(keep.tolist())
     index = SourceIndex.from_geometries(geoms, model.retrieval_config.n_points)

@@ -25,6 +25,7 @@ from scan2cad_jrd.models.joint_model import (
 )
 from scan2cad_jrd.models.source_encoder import SourceEncoderConfig
 from scan2cad_jrd.training.adapt import AdaptConfig, adapt_model, database_targets
+from scan2cad_jrd.training.evaluate import load_model_for_eval
 from scan2cad_jrd.training.held_out import held_out_split
 from scan2cad_jrd.training.joint import JointConfig, train_joint, validation_chamfer
 from scan2cad_jrd.training.recipe import load_recipe, split_shapes, training_sources
@@ -207,3 +208,8 @@ val_every = 2
     held_ids = {db.ids[i] for i in split["train"]}
     assert len(shapes) == 1 + 2 and sum(s.source_id in held_ids for s in shapes) == 2
     assert load_joint_model(out / "model.safetensors").encodes_sources
+    # it serves the whole database, but its evaluation offers only its training sources (the held-out
+    # ones are the test targets)
+    assert model_source_indices(out / "model.safetensors", db) == list(range(len(db)))
+    ld = load_model_for_eval(out / "model.safetensors")
+    assert ld.source_indices.tolist() == split["sources"].tolist() and len(ld.index) == len(split["sources"])
