@@ -8,6 +8,7 @@ import typer
 
 from scan2cad_jrd.cli.errors import record_traceback
 from scan2cad_jrd.errors import InputError, Scan2CADError
+from scan2cad_jrd.models.serving import check_model_serves_database
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -78,6 +79,8 @@ def run(
 
     check_resources(database=db, model=model)  # a bad --db/--model fails here, before any item runs
     ex = _executor(executor, workers, scheduler, scheduler_timeout)
+    if db is not None:  # a model that cannot serve the database fails here, once, not on every item
+        check_model_serves_database(model, db)
     options = RunOptions(force=force, progress=not quiet, resources={"database": db, "model": model})
     try:
         result = run_batch(inputs, out, pipeline=pipeline, executor=ex, options=options)

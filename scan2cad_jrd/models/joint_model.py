@@ -2,10 +2,12 @@
 
 The file's metadata holds the architecture (JSON), the ids of the sources the model was trained
 for (in order), the checksum of their database and the record of that database (id, checksum, how
-to rebuild or find it: :mod:`scan2cad_jrd.models.database_record`): source codes and per-source
-scales are tied to those sources, so :func:`model_source_indices` refuses a database whose ids or
-part counts differ. A checksum difference alone (e.g. the same generator seeds rebuilt with another
-numpy) is logged.
+to rebuild or find it: :mod:`scan2cad_jrd.models.database_record`). With auto-decoder codes (the paper) the source
+codes and per-source scales are tied to those sources, so :func:`model_source_indices` refuses a
+database whose ids or part counts differ; a checksum difference alone (e.g. the same generator
+seeds rebuilt with another numpy) is logged. A model with a source encoder
+(``source_codes = "encoder"`` in its deformation config) computes the codes from the sources and
+serves every source of any database.
 """
 from __future__ import annotations
 
@@ -59,14 +61,21 @@ class JointModel(nn.Module):
         self.retrieval_config = retrieval_config
         self.deformation_config = deformation_config
         self.database_checksum = database_checksum
+        enc = deformation_config.source_encoder if deformation_config.encodes_sources else None
         self.retrieval = RetrievalSpace(deformation_config.n_sources, retrieval_config.dim,
                                         retrieval_config.encoder_widths, retrieval_config.encoder_head,
-                                        retrieval_config.norm)
+                                        retrieval_config.norm, source_encoder=enc)
         self.deformation = DeformationNetwork(deformation_config)
 
     @property
     def n_sources(self) -> int:
+        """Sources of the per-source tables (0 for an encoder model: it serves any sources)."""
         return self.deformation_config.n_sources
+
+    @property
+    def encodes_sources(self) -> bool:
+        """True when the source codes and scales come from source encoders (any database)."""
+        return self.deformation_config.encodes_sources
 
     def metadata(self, extra: Dict[str, str] = None) -> Dict[str, str]:
         meta = {
@@ -120,14 +129,22 @@ def read_database_record(path: PathLike) -> DatabaseRecord:
     return record_from_metadata(read_joint_metadata(path), path)
 
 
-def model_source_indices(path: PathLike, database) -> list:
-    """Positions in ``database`` of the model's sources, in the model's order.
+def model_source_indices(path: PathLike, database, listed_only: bool = False) -> list:
+    """Positions in ``database`` of the model's sources, in the model's order: every source of the
+    database, in database order, for an encoder model (``listed_only``: only the sources its file
+    lists, i.e. those it was trained or adapted with — an evaluation on a database whose held-out
+    sources are the test targets must not offer them as sources).
 
     Raises InputError (naming the model file) when a source is missing or its part count differs.
     """
     meta = read_joint_metadata(path)
+    dc = _meta_json(meta, "deformation_config", path)
+    encoder = dc.get("source_codes") == "encoder"
+    if encoder and not listed_only:
+        if not len(database):
+            raise InputError(f"the database {getattr(database, 'path', '')} holds no sources", path)
+        return list(range(len(database)))
     ids = json.loads(meta.get("source_ids", "[]"))
-    dc = json.loads(meta["deformation_config"])
     if not ids:
         raise InputError("model file does not list its source ids", path)
     have = {sid: i for i, sid in enumerate(database.ids)}
@@ -136,8 +153,9 @@ def model_source_indices(path: PathLike, database) -> list:
         raise InputError(f"model was trained for sources the database lacks ({len(missing)} missing, "
                          f"e.g. {missing[:3]}); use the database it was trained with", path)
     pos = [have[sid] for sid in ids]
-    n_parts = [database.geometry(i).n_parts for i in pos]
-    if n_parts != list(dc["n_parts"]):
+    index = getattr(database, "index", None)  # a SourceDatabase's index has the part counts: no array reads
+    n_parts = [int(index[i]["n_parts"]) if index is not None else database.geometry(i).n_parts for i in pos]
+    if not encoder and n_parts != list(dc["n_parts"]):
         raise InputError("the database's sources have other part counts than the model was trained for", path)
     if meta.get("database_checksum") and meta["database_checksum"] != database.checksum:
         logger.warning("%s: database checksum %s differs from the training database %s (same source ids "

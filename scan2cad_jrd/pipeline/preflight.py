@@ -51,5 +51,7 @@ def check_resources(database: Optional[Path] = None, model: Optional[Path] = Non
     except InputError as e:
         which = f"--db {database}" if database is not None else "the built-in database"
         raise InputError(f"the model does not fit {which}: {e.reason} (pass the database the model was "
-                         "trained with as --db)", model_path) from e
+                         "trained with as --db; or adapt the model to this database with `scan2cad db adapt "
+                         f"DB --model {model_path} -o ADAPTED.safetensors`, or train one on it with "
+                         "`scan2cad train cpu_small --db DB -o OUT`)", model_path) from e
     logger.info("checked %s and %s", model_path, getattr(db, "path", "the built-in database"))

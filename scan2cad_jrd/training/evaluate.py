@@ -582,7 +582,8 @@ def load_model_for_eval(path, cache_dir=None) -> LoadedModel:
     from safetensors.torch import load_file
 
     from scan2cad_jrd.errors import InputError
-    from scan2cad_jrd.training.recipe import RecipeConfig
+    from scan2cad_jrd.models.joint_model import model_source_indices
+    from scan2cad_jrd.training.recipe import RecipeConfig, open_database
 
     path = Path(path)
     loaded = load_model(path)
@@ -594,9 +595,11 @@ def load_model_for_eval(path, cache_dir=None) -> LoadedModel:
     except json.JSONDecodeError as e:
         raise InputError(f"unreadable recipe metadata ({e})", path) from e
     recipe = config_from_mapping(RecipeConfig, recipe_json, path, "recipe")
-    prep = loaded.prepared(loaded.recorded_database(cache_dir))
-    keep = np.asarray(prep.positions, np.int64)
-    model, index = loaded.model, prep.index
+    db = open_database(recipe.data, cache_dir)
+    keep = np.asarray(model_source_indices(path, db, listed_only=True), np.int64)
+    model = loaded.model
+    index = SourceIndex.from_geometries(db.geometries(keep.tolist()), model.retrieval_config.n_points)
+    index.refresh_centers(model)
     df = None
     df_path = path.parent / "deformation_df.safetensors"
     if df_path.is_file():
