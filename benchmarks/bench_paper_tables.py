@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from scan2cad_jrd.geometry.direct_optimization import DOConfig
+from scan2cad_jrd.geometry.poisson import PoissonConfig
 from scan2cad_jrd.io.atomic import atomic_path, write_json_atomic
 from scan2cad_jrd.models.deformation import DeformationNetwork
 from scan2cad_jrd.models.joint_model import RetrievalConfig
@@ -40,10 +41,10 @@ from scan2cad_jrd.training import tables as tb
 from scan2cad_jrd.training.baselines import (ClassifierConfig, EmbeddingConfig, best_fit_labels, dar_config,
                                              fit_chamfer_embedding, restrict_deformation_state, train_classifier,
                                              uniform_config)
-from scan2cad_jrd.training.evaluate import (EvalConfig, TrackReport, evaluate_joint_model, evaluate_method,
-                                            json_safe, make_test_tracks, model_top_ids, select_track)
+from scan2cad_jrd.training.evaluate import (EvalConfig, TrackReport, evaluate_method, evaluate_poisson,
+                                            evaluate_scan_points, model_top_ids, select_track)
 from scan2cad_jrd.training.joint import JointConfig, validation_chamfer
-from scan2cad_jrd.training.poisson import PoissonConfig, evaluate_poisson, evaluate_scan_points
+from scan2cad_jrd.training.model_eval import evaluate_joint_model, json_safe, make_test_tracks
 from scan2cad_jrd.training.pretrain import PretrainConfig
 from scan2cad_jrd.training.recipe import (SPLIT_SEEDS, DataConfig, RecipeConfig, load_or_make_targets, open_database,
                                           run_recipe, source_subset)

@@ -94,8 +94,8 @@ def render_scene_preview(path: Path, width: int = 1200, height: int = 800, voxel
     room; returns a one-line description. Points are voxel-thinned (Open3D) to an even density."""
     import open3d as o3d
 
-    from scan2cad_jrd.synth.preview import part_colours
-    from scan2cad_jrd.synth.render import Camera, RenderConfig, render_mesh_parts
+    from scan2cad_jrd.viz.contact_sheet import part_colours
+    from scan2cad_jrd.viz.render import Camera, RenderConfig, render_mesh_parts
 
     scene = compose_scene(SceneConfig(n_walls_range=(2, 2), n_objects_range=(6, 6), gt_samples=1000), 21)
     result = scan_scene(scene, 4, ScannerConfig(), seed=5)

@@ -20,10 +20,20 @@ import trimesh
 from scan2cad_jrd.io.atomic import write_text_atomic
 from scan2cad_jrd.synth.furniture import CATEGORIES, FAMILIES, generate, generate_many
 from scan2cad_jrd.synth.furniture import primitives as pr
+from scan2cad_jrd.viz.contact_sheet import contact_sheet
 
 from provenance import header
 
 RESULTS = Path(__file__).resolve().parent / "results" / "synth_shapes.md"
+
+
+def furniture_samples_sheet(path: Path, per_family: int = 2, seed: int = 0, cols: int = 8, tile: int = 224) -> Path:
+    """Contact sheet of ``per_family`` shapes (seeds ``seed ..``) of every family of every furniture
+    category, captioned ``category/family seed (parts)``; e.g. ``docs/images/furniture_samples.png``."""
+    sources = [generate(c, f, seed + k) for c in CATEGORIES for f in FAMILIES[c] for k in range(per_family)]
+    labels = [f"{s.category}/{s.meta['family']} {s.meta['seed']} ({s.n_parts} parts)" for s in sources]
+    title = f"scan2cad_jrd procedural furniture: {len(sources)} samples, one colour per part"
+    return contact_sheet(sources, path, cols=cols, tile=tile, labels=labels, title=title)
 
 
 def _best_of(fn, repeat: int = 3) -> float:
@@ -107,8 +117,6 @@ def main() -> int:
     write_text_atomic(RESULTS, text)
     print(f"wrote {RESULTS}")
     if args.sheet is not None:
-        from scan2cad_jrd.synth.preview import furniture_samples_sheet
-
         furniture_samples_sheet(args.sheet)
         print(f"wrote {args.sheet}")
     return 0

@@ -9,7 +9,7 @@ scan-to-CAD pipeline on it, and the result scored against the truth.
   object most of its points belong to) and, per matched object, the chamfer distance of the
   exported mesh to the complete ground-truth shape (×10⁻², both in the truth shape's canonical
   normalisation: bbox centre, unit diagonal), next to the same figure for the Poisson surface of
-  the object's own scan points (:mod:`scan2cad_jrd.training.poisson`) — what a user gets without CAD.
+  the object's own scan points (:mod:`scan2cad_jrd.geometry.poisson`) — what a user gets without CAD.
 * :func:`run_demo` — all of it into one output folder: ``inputs/demo_room.ply`` (the scan),
   ``ground_truth/`` (truth), the pipeline's item folder, ``index.html``, ``demo_evaluation.json``.
 """
@@ -227,7 +227,7 @@ def _chamfer_e2(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _poisson_e2(scan_n: np.ndarray, truth_n: np.ndarray, config: EvaluationConfig) -> float:
-    from scan2cad_jrd.training.poisson import PoissonConfig, poisson_samples
+    from scan2cad_jrd.geometry.poisson import PoissonConfig, poisson_samples
 
     try:
         s = poisson_samples(scan_n, PoissonConfig(n_samples=config.n_samples, seed=config.seed))

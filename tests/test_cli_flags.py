@@ -21,7 +21,8 @@ from scan2cad_jrd.synth.export import make_photo_set, make_scan_set, make_scene_
 from scan2cad_jrd.synth.noise import NoiseConfig
 from scan2cad_jrd.synth.scanner import ScannerConfig
 from scan2cad_jrd.synth.scenes import SceneConfig
-from scan2cad_jrd.training.evaluate import TRACKS, EvalConfig, evaluate_model_file
+from scan2cad_jrd.training.evaluate import TRACKS, EvalConfig
+from scan2cad_jrd.training.model_eval import evaluate_model_file
 from scan2cad_jrd.training.recipe import RecipeConfig, run_recipe
 
 

@@ -83,7 +83,7 @@ def preview(
 
     from scan2cad_jrd.database.store import SourceDatabase
     from scan2cad_jrd.errors import InputError
-    from scan2cad_jrd.synth.preview import contact_sheet
+    from scan2cad_jrd.viz.contact_sheet import contact_sheet
 
     if n < 1:
         raise InputError(f"--n must be >= 1, got {n}")

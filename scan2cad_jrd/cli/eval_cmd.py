@@ -34,8 +34,9 @@ def evaluate(
 ) -> None:
     """Evaluate MODEL on its test split: chamfer to the complete ground truth per category (x1e-2),
     scan -> output fidelity on partial scans, Recall@1/5 against the oracle's top-5."""
-    from scan2cad_jrd.training.evaluate import TRACKS, EvalConfig, evaluate_model_file
-    from scan2cad_jrd.training.poisson import PoissonConfig
+    from scan2cad_jrd.geometry.poisson import PoissonConfig
+    from scan2cad_jrd.training.evaluate import TRACKS, EvalConfig
+    from scan2cad_jrd.training.model_eval import evaluate_model_file
     from scan2cad_jrd.training.recipe import load_recipe
 
     chosen = tuple(t.strip() for t in tracks.split(",") if t.strip())

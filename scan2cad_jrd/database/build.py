@@ -14,6 +14,7 @@ from typing import Dict, NamedTuple, Optional, Sequence
 
 from scan2cad_jrd.database.ingest import IngestConfig, ModelInput, discover_models, source_input
 from scan2cad_jrd.database.prepare import prepare_source
+from scan2cad_jrd.database.procedural import generator_version
 from scan2cad_jrd.database.report import BuildReport, ModelOutcome, report_path
 from scan2cad_jrd.database.store import DatabaseWriter, SourceDatabase
 from scan2cad_jrd.errors import DependencyError, PathLike, StageError
@@ -93,8 +94,6 @@ def build_database(
     fmt, models = discover_models(source, fmt, config, categories=categories, n_per_category=n_per_category)
     extra: Dict = {"source": str(source)}
     if fmt == "procedural":
-        from scan2cad_jrd.database.default import generator_version
-
         extra.update({"categories": list(categories) if categories else None, "n_per_category": n_per_category,
                       "generator_version": generator_version()})
     log.info("building %s from %s (%s layout, %d models)", out, source, fmt, len(models))

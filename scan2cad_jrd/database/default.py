@@ -10,7 +10,9 @@ import logging
 from pathlib import Path
 from typing import Dict, Optional, Sequence
 
-from scan2cad_jrd.database.ingest import IngestConfig
+from scan2cad_jrd.database.build import build_from_inputs
+from scan2cad_jrd.database.ingest import IngestConfig, procedural_inputs
+from scan2cad_jrd.database.procedural import generator_version
 from scan2cad_jrd.database.store import FORMAT_VERSION, SourceDatabase
 from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.paths import cache_root
@@ -18,20 +20,6 @@ from scan2cad_jrd.paths import cache_root
 log = logging.getLogger(__name__)
 
 DEFAULT_CATEGORIES = ("chair", "table", "cabinet")
-
-
-def generator_version() -> str:
-    """The furniture generator's version: its ``GENERATOR_VERSION`` plus a hash of its source files,
-    so any change to the generator changes the key."""
-    from scan2cad_jrd.synth import furniture
-
-    declared = furniture.GENERATOR_VERSION
-    h = hashlib.sha256()
-    folder = Path(furniture.__file__).parent
-    for f in sorted(folder.rglob("*.py")):
-        h.update(f.relative_to(folder).as_posix().encode())
-        h.update(f.read_bytes())
-    return f"{declared}+{h.hexdigest()[:12]}"
 
 
 def default_build_config(
@@ -78,9 +66,6 @@ def default_database(
     Opens the cached file when its key and stored config match, else (re)builds it.
     """
     categories = tuple(categories) if categories else DEFAULT_CATEGORIES
-    from scan2cad_jrd.database.build import build_from_inputs
-    from scan2cad_jrd.database.ingest import procedural_inputs
-
     if n_per_category < 1:
         raise ValueError(f"n_per_category must be >= 1, got {n_per_category}")
     cfg = config or IngestConfig(seed=seed)

@@ -49,6 +49,16 @@ def part_boxes(parts: Sequence[PartMesh], *, min_half_extent: float) -> PartBoxe
     return PartBoxes((lo + hi) / 2.0, np.where(thin, min_half_extent, half), thin.any(axis=1))
 
 
+def part_areas(parts: Sequence[PartMesh]) -> np.ndarray:
+    """(P,) float64 surface area of each part."""
+    out = np.zeros(len(parts))
+    for i, m in enumerate(parts):
+        if len(m.faces):
+            tri = m.vertices[m.faces]
+            out[i] = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    return out
+
+
 def allocate_samples(areas: np.ndarray, n_total: int, min_per_part: int) -> np.ndarray:
     """(P,) int64 sample counts summing to ``n_total``: ``min_per_part`` each, the rest by area
     (largest-remainder rounding, ties to the lower index, so the split is deterministic)."""
@@ -71,8 +81,6 @@ def allocate_samples(areas: np.ndarray, n_total: int, min_per_part: int) -> np.n
 def sample_parts(parts: Sequence[PartMesh], n_total: int, *, min_per_part: int, seed: int) -> PartSamples:
     """``n_total`` surface samples spread over the parts by area (at least ``min_per_part`` each),
     drawn with trimesh's area-weighted sampler from one seeded generator (deterministic)."""
-    from scan2cad_jrd.database.proximity import part_areas
-
     rng = np.random.default_rng(seed)
     counts = allocate_samples(part_areas(parts), n_total, min_per_part)
     pts: List[np.ndarray] = []

@@ -2,7 +2,7 @@
 
 Layouts (``fmt``):
 
-* ``procedural`` — the furniture generator (:mod:`scan2cad_jrd.synth.furniture`).
+* ``procedural`` — the furniture generator (:mod:`.procedural`).
 * ``scenes`` — a folder of multi-part files (GLB/GLTF nodes, OBJ objects/groups); each file is a
   model, each node a part.
 * ``meshes`` — a folder per model holding one mesh file per part (the part is named after the file).
@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
 
+from scan2cad_jrd.database.procedural import procedural_sources
 from scan2cad_jrd.database.segment import SegmentConfig
 from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.structures.cad_source import CADSource, PartMesh
@@ -297,12 +298,9 @@ def shapenet_inputs(root: Path, config: IngestConfig) -> List[ModelInput]:
 def procedural_inputs(
     categories: Optional[Sequence[str]] = None, n_per_category: int = 100, seed: int = 0
 ) -> List[ModelInput]:
-    """Generated models: ``n_per_category`` of each category from
-    :func:`scan2cad_jrd.synth.furniture.generate_many` (deterministic in ``seed``)."""
-    from scan2cad_jrd.synth import furniture
-
-    cats = list(categories) if categories else list(furniture.CATEGORIES)
-    sources: List[CADSource] = list(furniture.generate_many(cats, n_per_category, seed))
+    """Generated models: ``n_per_category`` of each category (:func:`.procedural.procedural_sources`,
+    deterministic in ``seed``)."""
+    sources = procedural_sources(categories, n_per_category, seed)
     return [source_input(s, {"format": "procedural", "generator_seed": seed}) for s in sources]
 
 

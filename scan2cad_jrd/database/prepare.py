@@ -17,9 +17,9 @@ from typing import Dict, List, Optional
 import numpy as np
 
 from scan2cad_jrd.database.contacts import contact_constraints, find_contacts, nullspace_projection
-from scan2cad_jrd.database.geometry import part_boxes, sample_parts
+from scan2cad_jrd.database.geometry import part_areas, part_boxes, sample_parts
 from scan2cad_jrd.database.ingest import IngestConfig
-from scan2cad_jrd.database.proximity import box_gaps, make_probes, part_areas
+from scan2cad_jrd.database.proximity import box_gaps, make_probes
 from scan2cad_jrd.database.record import SourceRecord
 from scan2cad_jrd.database.segment import merge_small_and_excess, segment_mesh, submesh
 from scan2cad_jrd.database.symmetry import check_x_symmetry

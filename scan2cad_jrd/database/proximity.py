@@ -11,7 +11,9 @@ from __future__ import annotations
 from typing import List, NamedTuple, Sequence
 
 import numpy as np
+import trimesh
 
+from scan2cad_jrd.database.geometry import allocate_samples, part_areas
 from scan2cad_jrd.deps import open3d
 from scan2cad_jrd.structures.cad_source import PartMesh
 
@@ -39,16 +41,6 @@ class NearPairs(NamedTuple):
     distance: np.ndarray
 
 
-def part_areas(parts: Sequence[PartMesh]) -> np.ndarray:
-    """(P,) float64 surface area of each part."""
-    out = np.zeros(len(parts))
-    for i, m in enumerate(parts):
-        if len(m.faces):
-            tri = m.vertices[m.faces]
-            out[i] = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
-    return out
-
-
 def make_probes(
     parts: Sequence[PartMesh], *, n_samples: int = 1024, min_per_part: int = 32, max_vertices: int = 512, seed: int = 0
 ) -> Probes:
@@ -56,10 +48,6 @@ def make_probes(
     ``min_per_part`` each) plus up to ``max_vertices`` of the part's vertices (a random subset when
     it has more). Parts touch at corners and edges as often as across faces, so the vertices matter.
     """
-    import trimesh
-
-    from scan2cad_jrd.database.geometry import allocate_samples
-
     rng = np.random.default_rng(seed)
     counts = allocate_samples(part_areas(parts), max(n_samples, min_per_part * len(parts)), min_per_part)
     pts: List[np.ndarray] = []

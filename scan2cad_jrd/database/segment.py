@@ -14,7 +14,8 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 
-from scan2cad_jrd.database.proximity import make_probes, part_areas, part_distance_matrix
+from scan2cad_jrd.database.geometry import part_areas
+from scan2cad_jrd.database.proximity import make_probes, part_distance_matrix
 from scan2cad_jrd.structures.cad_source import PartMesh
 
 log = logging.getLogger(__name__)

@@ -3,7 +3,7 @@
 All three panels show the object in its canonical frame (Z up, front towards -Y) from the same
 camera (front-right-above, framing the union of the three), so differences between panels are the
 retrieval and the deformation. Everything is ray cast on the CPU with the shared renderer
-(:mod:`scan2cad_jrd.synth.render`); points are drawn as small octahedra ("spheres") so they share
+(:mod:`scan2cad_jrd.viz.render`); points are drawn as small octahedra ("spheres") so they share
 its camera, shading and occlusion.
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ from scan2cad_jrd.export.meshes import part_colors
 from scan2cad_jrd.io.atomic import atomic_path
 from scan2cad_jrd.structures import PartMesh
 from scan2cad_jrd.structures._checks import as_array
-from scan2cad_jrd.synth.render import Camera, RenderConfig, camera_for_box, render_mesh_parts
+from scan2cad_jrd.viz.render import Camera, RenderConfig, camera_for_box, render_mesh_parts
 
 
 @dataclass(frozen=True)

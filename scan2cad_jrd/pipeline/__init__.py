@@ -13,8 +13,8 @@ from scan2cad_jrd.pipeline.items import Item, discover_items
 from scan2cad_jrd.pipeline.jobs import ItemJob, ItemStatus, StageStatus, run_item
 from scan2cad_jrd.pipeline.registry import StageRegistry, default_registry
 from scan2cad_jrd.pipeline.runner import BatchResult, RunOptions, run_batch
-from scan2cad_jrd.pipeline.stage import EmptyConfig, Resources, Stage, StageInputs, StageResult
-from scan2cad_jrd.pipeline.workspace import ItemWorkspace, StageWorkspace
+from scan2cad_jrd.pipeline.stage import EmptyConfig, Resources, Stage, StageInputs, StageResult, StageWorkspace
+from scan2cad_jrd.pipeline.workspace import ItemWorkspace
 
 __all__ = [
     "Stage", "StageInputs", "StageResult", "StageWorkspace", "Resources", "EmptyConfig",

@@ -24,14 +24,11 @@ import abc
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, ClassVar, Dict, FrozenSet, Mapping, Optional, Tuple, TypeVar
+from typing import Any, Callable, ClassVar, Dict, FrozenSet, Mapping, Optional, Tuple, TypeVar
 
 from scan2cad_jrd.errors import StageError
-
-if TYPE_CHECKING:  # imported for annotations only: keeps this module free of import cycles
-    from scan2cad_jrd.pipeline.items import Item
-    from scan2cad_jrd.pipeline.resources import ResourceCache
-    from scan2cad_jrd.pipeline.workspace import StageWorkspace
+from scan2cad_jrd.pipeline.items import Item
+from scan2cad_jrd.pipeline.resources import ResourceCache
 
 T = TypeVar("T")
 
@@ -68,6 +65,25 @@ class StageResult:
 
 
 @dataclass(frozen=True)
+class StageWorkspace:
+    """Where a running stage writes.
+
+    dir : the temporary folder to write every output into.
+    final_dir : the folder ``dir`` becomes once the stage returns.
+    item_dir : ``OUT/<item>/``.
+    """
+
+    dir: Path
+    final_dir: Path
+    item_dir: Path
+
+    def final_relpath(self, path: Path) -> str:
+        """The item-folder-relative POSIX path ``path`` (inside :attr:`dir`) will have after commit."""
+        rel = Path(path).resolve().relative_to(self.dir.resolve())
+        return (self.final_dir.relative_to(self.item_dir) / rel).as_posix()
+
+
+@dataclass(frozen=True)
 class Resources:
     """Heavy shared resources (the source database, the model), named by their files.
 
@@ -76,7 +92,7 @@ class Resources:
     """
 
     paths: Mapping[str, Optional[Path]] = field(default_factory=dict)
-    cache: Optional["ResourceCache"] = field(default=None, compare=False, repr=False)
+    cache: Optional[ResourceCache] = field(default=None, compare=False, repr=False)
 
     def path(self, name: str) -> Optional[Path]:
         """The file of resource ``name`` (None when not given)."""
@@ -106,7 +122,7 @@ class StageInputs:
     item_dir : ``OUT/<item>/``; outputs of upstream stages are below it.
     """
 
-    item: "Item"
+    item: Item
     upstream: Mapping[str, StageResult]
     resources: Resources
     item_dir: Path
@@ -161,5 +177,5 @@ class Stage(abc.ABC):
         return {}
 
     @abc.abstractmethod
-    def run(self, inputs: StageInputs, config: Any, workspace: "StageWorkspace") -> StageResult:
+    def run(self, inputs: StageInputs, config: Any, workspace: StageWorkspace) -> StageResult:
         """Run on one item; write files only into ``workspace.dir``; raise project errors on bad input."""

@@ -26,7 +26,6 @@ import logging
 import os
 import shutil
 import uuid
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, Mapping, Optional, Tuple
 
@@ -34,7 +33,7 @@ from scan2cad_jrd.errors import InputError, StageError
 from scan2cad_jrd.io.atomic import write_json_atomic
 from scan2cad_jrd.io.checksums import sha256_file
 from scan2cad_jrd.pipeline.outputs import STAGE_MARKER_NAME as MARKER_NAME, mark_output_folder
-from scan2cad_jrd.pipeline.stage import StageResult
+from scan2cad_jrd.pipeline.stage import StageResult, StageWorkspace
 
 logger = logging.getLogger(__name__)
 
@@ -43,25 +42,6 @@ TMP_PREFIX = ".tmp-"
 OLD_PREFIX = ".old-"
 
 Fingerprint = Dict[str, Dict[str, Any]]
-
-
-@dataclass(frozen=True)
-class StageWorkspace:
-    """Where a running stage writes.
-
-    dir : the temporary folder to write every output into.
-    final_dir : the folder ``dir`` becomes once the stage returns.
-    item_dir : ``OUT/<item>/``.
-    """
-
-    dir: Path
-    final_dir: Path
-    item_dir: Path
-
-    def final_relpath(self, path: Path) -> str:
-        """The item-folder-relative POSIX path ``path`` (inside :attr:`dir`) will have after commit."""
-        rel = Path(path).resolve().relative_to(self.dir.resolve())
-        return (self.final_dir.relative_to(self.item_dir) / rel).as_posix()
 
 
 def stage_files(folder: Path) -> Dict[str, Path]:

@@ -27,26 +27,26 @@ Recall@k of a retrieval: the fraction of targets whose top-k retrieved sources c
 of the oracle's top-5 (ranked by the fit after the jointly trained deformation).
 
 Evaluation runs on the CPU (index and networks on the CPU); the nearest-neighbour searches of the
-chamfer distance are KD-trees there.
+chamfer distance are KD-trees there. The rows of one saved model and ``scan2cad eval`` are
+:mod:`~scan2cad_jrd.training.model_eval`.
 """
 from __future__ import annotations
 
 import logging
 import time
 from dataclasses import dataclass, field, replace
-from typing import Dict, NamedTuple, Optional, Sequence
+from typing import Dict, NamedTuple, Optional
 
 import numpy as np
 import torch
 
-from scan2cad_jrd.config.loader import config_from_mapping
 from scan2cad_jrd.geometry.chamfer import chamfer_distance, one_sided_chamfer
 from scan2cad_jrd.geometry.deform import deform_samples, take_sources
 from scan2cad_jrd.geometry.direct_optimization import DOConfig, direct_optimize
+from scan2cad_jrd.geometry.poisson import PoissonConfig, poisson_samples
 from scan2cad_jrd.geometry.resample import resample_indices
 from scan2cad_jrd.models.deformation import DeformationNetwork
 from scan2cad_jrd.models.inference import SourceIndex, retrieve
-from scan2cad_jrd.models.loading import load_model
 from scan2cad_jrd.structures.source_batch import SourceBatch
 from scan2cad_jrd.training.targets import TargetSet
 
@@ -488,6 +488,53 @@ def evaluate_do_oracle(
 
 
 # ----------------------------------------------------------------------------------------------
+# rows without CAD: the Poisson surface of the scan, the scan itself
+
+
+def evaluate_poisson(targets: TargetSet, config: PoissonConfig = PoissonConfig(), name: str = "Poisson (scan)") -> MethodResult:
+    """The Poisson row on ``targets`` (normally the partial track): chamfer of the reconstruction's
+    samples vs the complete ground truth and fidelity (target points → samples). A target whose
+    reconstruction fails gets NaN (counted in the notes). One reconstruction per target: Open3D's
+    Poisson solver is not batched."""
+    t0 = time.perf_counter()
+    t = len(targets)
+    cd = np.full(t, np.nan)
+    fid = np.full(t, np.nan)
+    failed = 0
+    for i in range(t):
+        try:
+            s = poisson_samples(targets.points[i], config)
+        except (ValueError, RuntimeError) as e:
+            logger.debug("Poisson failed on %s: %s", targets.shape_id[i], e)
+            s = None
+        if s is None:
+            failed += 1
+            continue
+        out = torch.from_numpy(s)[None]
+        cd[i] = float(chamfer_distance(out, torch.from_numpy(np.ascontiguousarray(targets.complete[i:i + 1]))))
+        fid[i] = float(one_sided_chamfer(torch.from_numpy(np.ascontiguousarray(targets.points[i:i + 1])), out))
+    track = "partial" if t and targets.is_partial.all() else ("complete" if not targets.is_partial.any() else "mixed")
+    notes = (f"Open3D screened Poisson (depth {config.depth}), density trimmed below the "
+             f"{config.density_quantile:.0%} quantile, {config.n_samples} samples; no CAD")
+    if failed:
+        notes += f"; {failed}/{t} reconstructions failed (NaN, left out of the means)"
+    secs = time.perf_counter() - t0
+    logger.info("%s: %d targets, %d failed, %.1f s", name, t, failed, secs)
+    return MethodResult(name, track, targets.category, targets.shape_id, cd, fid, None, secs, notes)
+
+
+def evaluate_scan_points(targets: TargetSet, name: str = "Scan points") -> MethodResult:
+    """Reference row: the target points themselves as the output (chamfer vs the complete ground
+    truth; fidelity 0 by construction) — how much of the shape the scan alone misses."""
+    pts = torch.from_numpy(np.ascontiguousarray(targets.points))
+    comp = torch.from_numpy(np.ascontiguousarray(targets.complete))
+    cd = chamfer_distance(pts, comp).double().numpy() if len(targets) else np.zeros(0)
+    track = "partial" if len(targets) and targets.is_partial.all() else ("complete" if not targets.is_partial.any() else "mixed")
+    return MethodResult(name, track, targets.category, targets.shape_id, cd, np.zeros(len(targets)), None, 0.0,
+                        "the scan's own points, no reconstruction")
+
+
+# ----------------------------------------------------------------------------------------------
 # one jointly trained model
 
 
@@ -496,234 +543,9 @@ def model_top_ids(model, index: SourceIndex, points, k: int = 5) -> np.ndarray:
     return retrieve(model, index, torch.from_numpy(np.ascontiguousarray(points, np.float32)), k=k).ids.numpy()
 
 
-def evaluate_joint_model(
-    model,
-    index: SourceIndex,
-    tracks: Dict[str, TargetSet],
-    config: EvalConfig = EvalConfig(),
-    df: Optional[DeformationNetwork] = None,
-    name: str = "Ours",
-    do: bool = True,
-    oracle: bool = True,
-    df_retrieval: Optional[Dict[str, np.ndarray]] = None,
-) -> Dict[str, TrackReport]:
-    """Everything one model gives, per track: ``name``, ``name+DO`` (DO from the network's output),
-    the oracle rows (Oracle+``name``, Oracle+DO, and with ``df`` Oracle+DF) and, with ``df``, the DF
-    row (DF deforming the retrieval ``df_retrieval[track]`` (T, k), by default the nearest sources by
-    undeformed chamfer to the target points, see :func:`~scan2cad_jrd.training.baselines.chamfer_retrieval`).
-
-    tracks : track name ("complete"/"partial") -> its targets. Returns track -> :class:`TrackReport`
-    with ``oracle_top`` set (when ``oracle``) for recall.
-    """
-    from scan2cad_jrd.training.baselines import chamfer_retrieval
-
-    model.eval()
-    reports: Dict[str, TrackReport] = {}
-    for track, ts in tracks.items():
-        if track not in TRACKS:
-            raise ValueError(f"track must be one of {TRACKS}, got {track!r}")
-        rep = TrackReport(track, ts.category, ts.shape_id)
-        reports[track] = rep
-        if len(ts) == 0:
-            logger.warning("no %s targets to evaluate", track)
-            continue
-        top = model_top_ids(model, index, ts.points, config.top_k)
-        rep.add(evaluate_method(name, ts, index, top, model.deformation, "none", config, track,
-                                "jointly trained retrieval and deformation"))
-        if do:
-            rep.add(evaluate_method(f"{name}+DO", ts, index, top, model.deformation, "network", config, track,
-                                    "DO started from the network's output"))
-        if df is not None:
-            cd_top = (df_retrieval or {}).get(track)
-            if cd_top is None:
-                cd_top = chamfer_retrieval(index, ts, config.top_k, config.fit_points, config.chunk)
-            rep.add(evaluate_method("DF", ts, index, cd_top, df, "none", config, track,
-                                    "nearest source by undeformed chamfer, DF network (random-pair pre-training only)"))
-        if oracle:
-            short = oracle_shortlist(model.deformation, index, ts, config)
-            rep.oracle_top = short.ids[:, :5].copy()
-            rep.add(evaluate_method(f"Oracle+{name}", ts, index, short.ids, model.deformation, "none", config, track,
-                                    "best source under the jointly trained deformation"))
-            if df is not None:
-                short_df = oracle_shortlist(df, index, ts, config)
-                rep.add(evaluate_method("Oracle+DF", ts, index, short_df.ids, df, "none", config, track,
-                                        "best source under the DF deformation"))
-            if do and config.oracle_do:
-                rep.add(evaluate_do_oracle("Oracle+DO", index, ts, short, config, track,
-                                           f"DO from the default boxes over the top-{short.ids.shape[1]} sources "
-                                           f"by the {name} fit (not all sources)"))
-    return reports
-
-
-# ----------------------------------------------------------------------------------------------
-# a saved model: load it with its database, make the test tracks, evaluate, write the tables
-
-
-class LoadedModel(NamedTuple):
-    """model : the :class:`~scan2cad_jrd.models.joint_model.JointModel`; index : its sources;
-    recipe : the :class:`~scan2cad_jrd.training.recipe.RecipeConfig` it was trained with;
-    source_indices : (N,) int64 database rows of its sources; df : the DF network saved beside it
-    (``deformation_df.safetensors``) or None."""
-
-    model: object
-    index: SourceIndex
-    recipe: object
-    source_indices: np.ndarray
-    df: Optional[DeformationNetwork]
-
-
-def load_model_for_eval(path, cache_dir=None) -> LoadedModel:
-    """Load a model written by :func:`~scan2cad_jrd.training.recipe.run_recipe` (through
-    :func:`~scan2cad_jrd.models.loading.load_model`) together with the database it records (sources
-    matched by id and part count), its training recipe and, when present, its DF network."""
-    import json
-    from pathlib import Path
-
-    from safetensors.torch import load_file
-
-    from scan2cad_jrd.errors import InputError
-    from scan2cad_jrd.training.recipe import RecipeConfig
-
-    path = Path(path)
-    loaded = load_model(path)
-    meta = loaded.metadata
-    if "recipe" not in meta:
-        raise InputError("model has no training recipe in its metadata (not written by `scan2cad train`?)", path)
-    try:
-        recipe_json = json.loads(meta["recipe"])
-    except json.JSONDecodeError as e:
-        raise InputError(f"unreadable recipe metadata ({e})", path) from e
-    recipe = config_from_mapping(RecipeConfig, recipe_json, path, "recipe")
-    prep = loaded.prepared(loaded.recorded_database(cache_dir))
-    keep = np.asarray(prep.positions, np.int64)
-    model, index = loaded.model, prep.index
-    df = None
-    df_path = path.parent / "deformation_df.safetensors"
-    if df_path.is_file():
-        df = DeformationNetwork(model.deformation_config)
-        try:
-            df.load_state_dict(load_file(str(df_path)))
-        except (RuntimeError, KeyError) as e:
-            raise InputError(f"DF network does not match the model's architecture ({e})", df_path) from e
-        df.eval()
-    return LoadedModel(model.eval(), index, recipe, keep, df)
-
-
-def make_test_tracks(data, folder, tracks: Sequence[str] = TRACKS) -> Dict[str, TargetSet]:
-    """The test split of ``data`` (a :class:`~scan2cad_jrd.training.recipe.DataConfig`) as complete
-    targets and as virtual partial scans of the same shapes (shapes whose scan saw too little are
-    left out of the partial track), cached in ``folder``."""
-    from pathlib import Path
-
-    from scan2cad_jrd.training.recipe import load_or_make_targets
-
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    out: Dict[str, TargetSet] = {}
-    for track in tracks:
-        if track not in TRACKS:
-            raise ValueError(f"track must be one of {TRACKS}, got {track!r}")
-        frac = 1.0 if track == "partial" else 0.0
-        ts = load_or_make_targets(data, "test", folder, targets=replace(data.targets, partial_fraction=frac))
-        out[track] = select_track(ts, track)
-    return out
-
-
-class EvalOutput(NamedTuple):
-    """reports : track -> :class:`TrackReport`; tables : the written tables; markdown, json : their
-    files; per_target : the per-target JSON file."""
-
-    reports: Dict[str, TrackReport]
-    tables: list
-    markdown: object
-    json: object
-    per_target: object
-
-
-def evaluate_model_file(
-    model_path,
-    out_dir,
-    test_data=None,
-    tracks: Sequence[str] = TRACKS,
-    config: EvalConfig = EvalConfig(),
-    cache_dir=None,
-    do: bool = True,
-    oracle: bool = True,
-    poisson=None,
-    n_test: Optional[int] = None,
-) -> EvalOutput:
-    """``scan2cad eval``: evaluate a saved model on the test split and write ``tables.md``,
-    ``tables.json``, ``per_target.json`` and ``eval_config.json`` to ``out_dir``.
-
-    test_data : the :class:`~scan2cad_jrd.training.recipe.DataConfig` whose test split is used
-    (default: the model's own). poisson : a :class:`~scan2cad_jrd.training.poisson.PoissonConfig`
-    for the Poisson and scan-points rows of the partial track (None: left out). n_test : test shapes
-    per category instead of the split's.
-    Rows: Ours, Ours+DO, DF (when the DF network lies beside the model), oracle rows; Table 7 needs
-    several models (see ``benchmarks/bench_paper_tables.py``).
-    """
-    from dataclasses import asdict
-    from pathlib import Path
-
-    from scan2cad_jrd.io.atomic import write_json_atomic
-    from scan2cad_jrd.paths import cache_root
-    from scan2cad_jrd.training import tables as tb
-
-    t0 = time.perf_counter()
-    out = Path(out_dir)
-    loaded = load_model_for_eval(model_path, cache_dir)
-    data = test_data if test_data is not None else loaded.recipe.data
-    if n_test is not None:
-        if n_test < 1:
-            raise ValueError(f"n_test must be >= 1, got {n_test}")
-        data = replace(data, n_test=int(n_test))
-    test = make_test_tracks(data, cache_root(cache_dir) / "eval_targets", tracks)
-    reports = evaluate_joint_model(loaded.model, loaded.index, test, config, df=loaded.df, do=do, oracle=oracle)
-    if poisson is not None and "partial" in reports and len(test["partial"]):
-        from scan2cad_jrd.training.poisson import evaluate_poisson, evaluate_scan_points
-
-        reports["partial"].add(evaluate_poisson(test["partial"], poisson))
-        reports["partial"].add(evaluate_scan_points(test["partial"]))
-    tables = []
-    if "complete" in reports:
-        tables.append(tb.table3(reports["complete"]))
-        if oracle:
-            tables.append(tb.table6(reports["complete"]))
-    if "partial" in reports:
-        tables.append(tb.partial_table(reports["partial"]))
-    meta = {
-        "model": str(Path(model_path)),
-        "database_checksum": loaded.model.database_checksum[:16],
-        "sources": len(loaded.index),
-        "test split": f"seed {data.database_seed} + split base, {data.n_test} shapes per category "
-                      f"of {list(data.categories)}, {data.targets.n_points} points per target",
-        "tracks": {k: len(v) for k, v in test.items()},
-        "eval": {"top_k": config.top_k, "fit_points": config.fit_points, "shortlist": config.shortlist,
-                 "do_steps": config.do.steps, "do_points": config.do_points},
-        "seconds": round(time.perf_counter() - t0, 1),
-    }
-    md, js = tb.write_tables(out, tables, meta, title="scan2cad eval")
-    per = write_json_atomic(out / "per_target.json", {k: v.to_json() for k, v in reports.items()})
-    write_json_atomic(out / "eval_config.json", {"eval": json_safe(asdict(config)),
-                                                  "test_data": json_safe(asdict(data)),
-                                                  "tracks": list(tracks), "do": do, "oracle": oracle,
-                                                  "poisson": None if poisson is None else asdict(poisson)})
-    return EvalOutput(reports, tables, md, js, per)
-
-
-def json_safe(obj):
-    """Tuples to lists, recursively (for JSON of dataclass dicts)."""
-    if isinstance(obj, dict):
-        return {k: json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    return obj
-
-
 __all__ = [
     "EvalConfig", "MethodResult", "TrackReport", "Shortlist", "Deformation", "TRACKS",
     "select_track", "thin_batch", "encode_targets", "deformation_fits", "oracle_shortlist", "recall_at_k",
     "deform_pairs", "refine_do", "output_figures", "evaluate_method", "evaluate_do_oracle",
-    "model_top_ids", "evaluate_joint_model", "LoadedModel", "load_model_for_eval", "make_test_tracks",
-    "EvalOutput", "evaluate_model_file", "json_safe",
+    "model_top_ids", "evaluate_poisson", "evaluate_scan_points",
 ]

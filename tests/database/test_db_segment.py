@@ -6,7 +6,8 @@ import pytest
 import trimesh
 from scipy.optimize import linear_sum_assignment
 
-from scan2cad_jrd.database.proximity import make_probes, part_areas, part_distance_matrix
+from scan2cad_jrd.database.geometry import part_areas
+from scan2cad_jrd.database.proximity import make_probes, part_distance_matrix
 from scan2cad_jrd.database.segment import (
     SegmentConfig,
     component_labels,

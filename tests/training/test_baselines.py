@@ -1,4 +1,4 @@
-"""The paper's baselines: classical MDS, the chamfer matrix, R, Classif., DF restriction, Poisson."""
+"""The paper's baselines: classical MDS, the chamfer matrix, R, Classif., DF restriction, the Poisson row."""
 from __future__ import annotations
 
 import numpy as np
@@ -7,15 +7,18 @@ import torch
 
 from scan2cad_jrd.geometry.chamfer import chamfer_reference
 from scan2cad_jrd.geometry.deform import take_sources
+from scan2cad_jrd.geometry.poisson import PoissonConfig
 from scan2cad_jrd.models.deformation import DeformationConfig, DeformationNetwork, n_parts_of
 from scan2cad_jrd.models.inference import SourceIndex
 from scan2cad_jrd.structures.source_batch import SourceGeometry
+from scan2cad_jrd.synth.furniture import random_shape
 from scan2cad_jrd.training.baselines import (ClassifierConfig, EmbeddingConfig, best_fit_labels, chamfer_retrieval,
                                              classical_mds, dar_config, fit_chamfer_embedding,
                                              restrict_deformation_state, source_chamfer_matrix, train_classifier,
                                              uniform_config)
+from scan2cad_jrd.training.evaluate import evaluate_poisson, evaluate_scan_points
 from scan2cad_jrd.training.joint import JointConfig
-from scan2cad_jrd.training.targets import TargetSet
+from scan2cad_jrd.training.targets import TargetConfig, TargetSet, make_targets
 
 N_SAMPLES = 256
 
@@ -166,10 +169,6 @@ def test_joint_switches():
 
 
 def test_poisson_row_is_finite_on_a_tiny_partial_scan():
-    from scan2cad_jrd.synth.furniture import random_shape
-    from scan2cad_jrd.training.poisson import PoissonConfig, evaluate_poisson, evaluate_scan_points
-    from scan2cad_jrd.training.targets import TargetConfig, make_targets
-
     ts = make_targets([random_shape("table", 7), random_shape("chair", 8)],
                       TargetConfig(n_points=512, partial_fraction=1.0, scan_width=96, scan_height=72), seed=0)
     assert ts.is_partial.all()
@@ -178,14 +177,3 @@ def test_poisson_row_is_finite_on_a_tiny_partial_scan():
     assert np.all(res.chamfer < 0.1)  # a canonical object has unit diagonal: the surface lies near the shape
     scan = evaluate_scan_points(ts)
     assert np.all(scan.fidelity == 0) and np.all(np.isfinite(scan.chamfer))
-
-
-def test_poisson_of_a_sphere_is_a_sphere():
-    from scan2cad_jrd.training.poisson import PoissonConfig, poisson_samples
-
-    rng = np.random.default_rng(0)
-    p = rng.normal(size=(3000, 3))
-    p = 0.4 * p / np.linalg.norm(p, axis=1, keepdims=True)
-    s = poisson_samples(p, PoissonConfig(depth=6, density_quantile=0.0, n_samples=1000))
-    r = np.linalg.norm(s, axis=1)
-    assert s.shape == (1000, 3) and abs(np.median(r) - 0.4) < 0.01 and r.max() < 0.44

@@ -16,9 +16,10 @@ from scan2cad_jrd.models.joint_model import RetrievalConfig
 from scan2cad_jrd.training import tables as tb
 from scan2cad_jrd.training.evaluate import _fixed_index  # the subset the fit matrix thins to
 from scan2cad_jrd.training.evaluate import (EvalConfig, MethodResult, TrackReport, deform_pairs, deformation_fits,
-                                            evaluate_method, load_model_for_eval, make_test_tracks, model_top_ids,
-                                            oracle_shortlist, recall_at_k, refine_do, thin_batch)
+                                            evaluate_method, model_top_ids, oracle_shortlist, recall_at_k, refine_do,
+                                            thin_batch)
 from scan2cad_jrd.training.joint import JointConfig
+from scan2cad_jrd.training.model_eval import load_model_for_eval, make_test_tracks
 from scan2cad_jrd.training.pretrain import PretrainConfig
 from scan2cad_jrd.training.recipe import DataConfig, RecipeConfig, run_recipe
 from scan2cad_jrd.training.targets import TargetConfig

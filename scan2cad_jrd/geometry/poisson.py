@@ -1,30 +1,25 @@
-"""The "Poisson reconstruction of the scan" row: what a user gets from a partial scan without any CAD.
+"""Screened Poisson surface reconstruction of a point cloud (Open3D): what a user gets from a partial
+scan without any CAD (the Poisson row of ``scan2cad eval``, the demo's no-CAD baseline).
 
-Per partial target (canonical frame): duplicate points dropped, normals estimated with Open3D (PCA
-over k neighbours), oriented consistently over the surface (Open3D's tangent-plane propagation) and
-then given the global sign under which most normals face away from the object's centre and upwards
-— the side a sensor outside and above the object sees. The camera positions are not kept with the
-targets, so this is the best orientation available. Open3D's screened Poisson reconstruction
+Duplicate points are dropped, normals estimated with Open3D (PCA over k neighbours), oriented
+consistently over the surface (Open3D's tangent-plane propagation) and then given the global sign
+under which most normals face away from the object's centre and upwards — the side a sensor outside
+and above the object sees (no camera positions are needed). Open3D's screened Poisson reconstruction
 (``create_from_point_cloud_poisson``) follows; vertices whose octree density lies below a quantile
-are trimmed (the extrapolated surface far from any point), and so is everything outside the scan's
-bounding box grown by a margin. The mesh is sampled (trimesh, seeded) and compared with the target's
-complete ground truth like every other row.
+are trimmed (the extrapolated surface far from any point), and so is everything outside the points'
+bounding box grown by a margin. :func:`poisson_samples` samples the mesh (trimesh, seeded); the
+evaluation row is :func:`scan2cad_jrd.training.evaluate.evaluate_poisson`.
 """
 from __future__ import annotations
 
 import logging
-import time
 from dataclasses import dataclass
 from typing import NamedTuple, Optional
 
 import numpy as np
-import torch
 
 from scan2cad_jrd.deps import open3d
-from scan2cad_jrd.geometry.chamfer import chamfer_distance, one_sided_chamfer
 from scan2cad_jrd.geometry.surface import sample_surface, surface_area
-from scan2cad_jrd.training.evaluate import MethodResult
-from scan2cad_jrd.training.targets import TargetSet
 
 logger = logging.getLogger(__name__)
 
@@ -106,48 +101,4 @@ def poisson_samples(points: np.ndarray, config: PoissonConfig = PoissonConfig())
     return sample_surface(m.vertices, m.faces, config.n_samples, config.seed).points.astype(np.float32)
 
 
-def evaluate_poisson(targets: TargetSet, config: PoissonConfig = PoissonConfig(), name: str = "Poisson (scan)") -> MethodResult:
-    """The Poisson row on ``targets`` (normally the partial track): chamfer of the reconstruction's
-    samples vs the complete ground truth and fidelity (target points → samples). A target whose
-    reconstruction fails gets NaN (counted in the notes). One reconstruction per target: Open3D's
-    Poisson solver is not batched."""
-    t0 = time.perf_counter()
-    t = len(targets)
-    cd = np.full(t, np.nan)
-    fid = np.full(t, np.nan)
-    failed = 0
-    for i in range(t):
-        try:
-            s = poisson_samples(targets.points[i], config)
-        except (ValueError, RuntimeError) as e:
-            logger.debug("Poisson failed on %s: %s", targets.shape_id[i], e)
-            s = None
-        if s is None:
-            failed += 1
-            continue
-        out = torch.from_numpy(s)[None]
-        cd[i] = float(chamfer_distance(out, torch.from_numpy(np.ascontiguousarray(targets.complete[i:i + 1]))))
-        fid[i] = float(one_sided_chamfer(torch.from_numpy(np.ascontiguousarray(targets.points[i:i + 1])), out))
-    track = "partial" if t and targets.is_partial.all() else ("complete" if not targets.is_partial.any() else "mixed")
-    notes = (f"Open3D screened Poisson (depth {config.depth}), density trimmed below the "
-             f"{config.density_quantile:.0%} quantile, {config.n_samples} samples; no CAD")
-    if failed:
-        notes += f"; {failed}/{t} reconstructions failed (NaN, left out of the means)"
-    secs = time.perf_counter() - t0
-    logger.info("%s: %d targets, %d failed, %.1f s", name, t, failed, secs)
-    return MethodResult(name, track, targets.category, targets.shape_id, cd, fid, None, secs, notes)
-
-
-def evaluate_scan_points(targets: TargetSet, name: str = "Scan points") -> MethodResult:
-    """Reference row: the target points themselves as the output (chamfer vs the complete ground
-    truth; fidelity 0 by construction) — how much of the shape the scan alone misses."""
-    pts = torch.from_numpy(np.ascontiguousarray(targets.points))
-    comp = torch.from_numpy(np.ascontiguousarray(targets.complete))
-    cd = chamfer_distance(pts, comp).double().numpy() if len(targets) else np.zeros(0)
-    track = "partial" if len(targets) and targets.is_partial.all() else ("complete" if not targets.is_partial.any() else "mixed")
-    return MethodResult(name, track, targets.category, targets.shape_id, cd, np.zeros(len(targets)), None, 0.0,
-                        "the scan's own points, no reconstruction")
-
-
-__all__ = ["PoissonConfig", "PoissonMesh", "oriented_normals", "poisson_mesh", "poisson_samples",
-           "evaluate_poisson", "evaluate_scan_points"]
+__all__ = ["PoissonConfig", "PoissonMesh", "oriented_normals", "poisson_mesh", "poisson_samples"]

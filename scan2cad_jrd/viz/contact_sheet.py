@@ -9,11 +9,12 @@ from pathlib import Path
 from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
+from PIL import Image, ImageDraw, ImageFont
 
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.io.atomic import PathLike, write_bytes_atomic
 from scan2cad_jrd.structures import CADSource
-from scan2cad_jrd.synth.render import FRONT_RIGHT_ABOVE, RenderConfig, camera_for_box, render_mesh_parts
+from scan2cad_jrd.viz.render import FRONT_RIGHT_ABOVE, RenderConfig, camera_for_box, render_mesh_parts
 
 LOG = logging.getLogger(__name__)
 
@@ -37,8 +38,6 @@ def render_source(
 
 
 def _font(px: int):
-    from PIL import ImageFont
-
     try:
         return ImageFont.load_default(size=px)
     except TypeError:  # Pillow < 10.1 has a single bitmap font
@@ -59,8 +58,6 @@ def contact_sheet(
     cols : tiles per row; tile : tile size in pixels; labels : one caption per source (default:
     the source id and part count); title : an optional line above the grid.
     """
-    from PIL import Image, ImageDraw
-
     if not sources:
         raise InputError("contact_sheet needs at least one source", path)
     if cols < 1 or tile < 32:
@@ -90,19 +87,6 @@ def contact_sheet(
     return write_bytes_atomic(path, buf.getvalue())
 
 
-def furniture_samples_sheet(path: PathLike, per_family: int = 2, seed: int = 0, cols: int = 8, tile: int = 224) -> Path:
-    """Contact sheet of ``per_family`` shapes (seeds ``seed ..``) of every family of every furniture
-    category, captioned ``category/family seed (parts)``; e.g. ``docs/images/furniture_samples.png``."""
-    from scan2cad_jrd.synth.furniture import CATEGORIES, FAMILIES, generate
-
-    if per_family < 1:
-        raise InputError(f"per_family must be >= 1, got {per_family}", path)
-    sources = [generate(c, f, seed + k) for c in CATEGORIES for f in FAMILIES[c] for k in range(per_family)]
-    labels = [f"{s.category}/{s.meta['family']} {s.meta['seed']} ({s.n_parts} parts)" for s in sources]
-    title = f"scan2cad_jrd procedural furniture: {len(sources)} samples, one colour per part"
-    return contact_sheet(sources, path, cols=cols, tile=tile, labels=labels, title=title)
-
-
 def _fit(draw, text: str, font, width: int) -> str:
     """``text`` shortened with an ellipsis until it fits ``width`` pixels."""
     if draw.textlength(text, font=font) <= width:
@@ -118,4 +102,4 @@ def grid_shape(n: int, cols: int) -> Tuple[int, int]:
     return math.ceil(n / c), c
 
 
-__all__: List[str] = ["contact_sheet", "furniture_samples_sheet", "render_source", "part_colours", "grid_shape"]
+__all__: List[str] = ["contact_sheet", "render_source", "part_colours", "grid_shape"]

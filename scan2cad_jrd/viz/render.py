@@ -13,7 +13,7 @@ from typing import Sequence, Tuple
 
 import numpy as np
 
-from scan2cad_jrd.errors import DependencyError
+from scan2cad_jrd.deps import open3d
 
 LOG = logging.getLogger(__name__)
 
@@ -107,10 +107,7 @@ def render_mesh_parts(
     """
     if width < 1 or height < 1:
         raise ValueError(f"image size must be positive, got {width} x {height}")
-    try:
-        import open3d as o3d
-    except ImportError as exc:  # pragma: no cover - open3d is a core dependency
-        raise DependencyError("open3d", "pip install open3d") from exc
+    o3d = open3d()
     checked = [_check_mesh(i, m) for i, m in enumerate(meshes)]
     ss = max(1, int(config.supersample))
     w, h = width * ss, height * ss

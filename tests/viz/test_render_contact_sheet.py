@@ -8,8 +8,8 @@ from PIL import Image
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.synth.furniture import generate
 from scan2cad_jrd.synth.furniture import primitives as pr
-from scan2cad_jrd.synth.preview import contact_sheet, grid_shape, part_colours, render_source
-from scan2cad_jrd.synth.render import Camera, RenderConfig, camera_for_box, camera_rays, render_mesh_parts
+from scan2cad_jrd.viz.contact_sheet import contact_sheet, grid_shape, part_colours, render_source
+from scan2cad_jrd.viz.render import Camera, RenderConfig, camera_for_box, camera_rays, render_mesh_parts
 
 CRISP = RenderConfig(supersample=1, n_threads=1)
 
