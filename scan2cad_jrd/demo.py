@@ -23,13 +23,25 @@ from pathlib import Path
 from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
+import torch
+from scipy.spatial import cKDTree
 
 from scan2cad_jrd.errors import InputError, PathLike
+from scan2cad_jrd.geometry.canonical import fit_normalization
+from scan2cad_jrd.geometry.chamfer import chamfer_distance
+from scan2cad_jrd.geometry.poisson import PoissonConfig, poisson_samples
 from scan2cad_jrd.geometry.resample import resample
 from scan2cad_jrd.geometry.surface import sample_surface
 from scan2cad_jrd.geometry.transforms import apply_transform, yaw_transform
 from scan2cad_jrd.io.atomic import atomic_path, write_json_atomic
+from scan2cad_jrd.io.meshes import read_mesh
+from scan2cad_jrd.io.points import write_points
+from scan2cad_jrd.pipeline.artifacts import read_cloud, write_npz_reproducible
+from scan2cad_jrd.pipeline.executors import LocalExecutor, SerialExecutor
+from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
 from scan2cad_jrd.structures import PointCloud
+from scan2cad_jrd.synth import scenes as scn
+from scan2cad_jrd.synth.scanner import ScannerConfig
 
 logger = logging.getLogger(__name__)
 
@@ -61,8 +73,6 @@ class SyntheticScan(NamedTuple):
 
 
 def _scanner(width: int, height: int):
-    from scan2cad_jrd.synth.scanner import ScannerConfig
-
     return ScannerConfig(width=int(width), height=int(height))
 
 
@@ -73,8 +83,6 @@ def synthetic_room_scan(seed: int, n_objects: int = 3, n_views: int = 4, width: 
     clutter), scanned from ``n_views`` views of a ``width`` x ``height`` depth sensor.
     keep_labels : keep the true per-point ``instance`` attribute (-1: floor, walls, outliers) in
     the cloud (for tests of the front-end; the pipeline ignores it unless told otherwise)."""
-    from scan2cad_jrd.synth import scenes as scn
-
     cfg = scn.SceneConfig(n_objects_range=(n_objects, n_objects), room_size_range=tuple(room_size),
                           clutter_probability=0.0, categories=None if categories is None else tuple(categories))
     rng = np.random.default_rng([int(seed), 1])
@@ -91,8 +99,6 @@ def synthetic_object_scan(seed: int, category: str, n_views: int = 2, width: int
                           n_truth: int = 10000) -> SyntheticScan:
     """One generated ``category`` object on a floor, scanned from ``n_views`` views along an arc
     (partial: the far side is unseen), then turned by a random yaw and moved on the floor."""
-    from scan2cad_jrd.synth import scenes as scn
-
     rng = np.random.default_rng([int(seed), 2])
     source = scn.generated_source(category, int(rng.integers(2**31)))
     scan = scn.scan_object(source, n_views, _scanner(width, height), rng, floor=True)
@@ -108,8 +114,6 @@ def synthetic_object_scan(seed: int, category: str, n_views: int = 2, width: int
 def write_truth(path: PathLike, truth: Sequence[TruthObject]) -> Path:
     """Write the truth as NPZ atomically: ``points`` (S, 3) float64, ``instance`` (S,) int64 and
     ``meta`` (a JSON string: format, per object instance, category, source id)."""
-    from scan2cad_jrd.pipeline.artifacts import write_npz_reproducible
-
     pts = np.concatenate([t.points for t in truth]) if truth else np.zeros((0, 3))
     inst = np.concatenate([np.full(len(t.points), t.instance, np.int64) for t in truth]) if truth else np.zeros(0, np.int64)
     meta = {"format": TRUTH_FORMAT, "objects": [{"instance": int(t.instance), "category": t.category,
@@ -217,18 +221,12 @@ class ItemEvaluation:
 
 
 def _chamfer_e2(a: np.ndarray, b: np.ndarray) -> float:
-    import torch
-
-    from scan2cad_jrd.geometry.chamfer import chamfer_distance
-
     ta = torch.from_numpy(np.ascontiguousarray(a, np.float64))[None]
     tb = torch.from_numpy(np.ascontiguousarray(b, np.float64))[None]
     return float(chamfer_distance(ta, tb)) * 100.0
 
 
 def _poisson_e2(scan_n: np.ndarray, truth_n: np.ndarray, config: EvaluationConfig) -> float:
-    from scan2cad_jrd.geometry.poisson import PoissonConfig, poisson_samples
-
     try:
         s = poisson_samples(scan_n, PoissonConfig(n_samples=config.n_samples, seed=config.seed))
     except (ValueError, RuntimeError) as e:
@@ -243,12 +241,6 @@ def evaluate_item(item_dir: PathLike, truth: Sequence[TruthObject],
 
     An item without result.json (it failed) finds nothing.
     """
-    from scipy.spatial import cKDTree
-
-    from scan2cad_jrd.geometry.canonical import fit_normalization
-    from scan2cad_jrd.io.meshes import read_mesh
-    from scan2cad_jrd.pipeline.artifacts import read_cloud
-
     item_dir = Path(item_dir)
     result_path = item_dir / "result.json"
     result = json.loads(result_path.read_text(encoding="utf-8")) if result_path.is_file() else {}
@@ -323,8 +315,6 @@ class DemoResult(NamedTuple):
 
 def write_demo_inputs(out_dir: PathLike, config: DemoConfig = DemoConfig()) -> Tuple[Path, Path]:
     """Generate the demo room and write ``inputs/demo_room.ply`` and ``ground_truth/demo_room_truth.npz``."""
-    from scan2cad_jrd.io.points import write_points
-
     out = Path(out_dir)
     scan = synthetic_room_scan(config.seed, config.n_objects, config.n_views, config.width, config.height)
     ply = write_points(out / "inputs" / f"{DEMO_ITEM}.ply", scan.cloud)
@@ -338,9 +328,6 @@ def run_demo(out_dir: PathLike, config: DemoConfig = DemoConfig(), model: Option
              database: Optional[PathLike] = None) -> DemoResult:
     """Generate the demo scan, run the built-in scan_to_cad pipeline on it (the bundled model and its
     database unless ``model`` / ``database`` are given) and score the result (see module doc)."""
-    from scan2cad_jrd.pipeline.executors import LocalExecutor, SerialExecutor
-    from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
-
     out = Path(out_dir)
     for name, p in (("model", model), ("database", database)):
         if p is not None and not Path(p).is_file():

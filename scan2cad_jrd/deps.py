@@ -1,16 +1,27 @@
-"""Lazy imports of heavy dependencies, with an install hint when one is missing.
+"""Optional and heavy dependencies, imported on first use, with an install hint when one is missing.
 
-Open3D is imported on first use rather than at module import, so `scan2cad --help` and modules that
-never ray-cast stay light; a missing or broken install (e.g. no libusb-1.0 on the system) becomes a
-:class:`~scan2cad_jrd.errors.DependencyError` that says how to fix it.
+Every other import in the package sits at the top of its module; only these packages are imported
+inside the functions below (``tests/test_import_graph.py`` checks it). They are either optional
+extras (``dask[distributed]``, ``laspy``) or heavy native libraries that load system libraries and
+plug-ins on import (Open3D, pycolmap, OpenCV, PyMeshLab), so ``scan2cad --help`` and the modules that
+never call them stay light, and a missing or broken install (e.g. no libusb-1.0 for Open3D) becomes a
+:class:`~scan2cad_jrd.errors.DependencyError` saying how to fix it rather than an ImportError at
+import time of an unrelated command.
 """
 from __future__ import annotations
 
+from types import ModuleType
+
 from scan2cad_jrd.errors import DependencyError
 
+#: the smallest pycolmap with the option classes :mod:`scan2cad_jrd.photos.colmap` uses
+PYCOLMAP_HINT = "pip install 'pycolmap>=3.12' (CPU wheels on PyPI)"
+#: the Dask executor's extra
+DASK_HINT = 'pip install "scan2cad_jrd[distributed]"'
 
-def open3d():
-    """The ``open3d`` module (DependencyError with the install hint when it cannot be imported)."""
+
+def open3d() -> ModuleType:
+    """The ``open3d`` module."""
     try:
         import open3d as o3d
     except ImportError as e:
@@ -19,3 +30,52 @@ def open3d():
             hint = "install the system library: apt-get install libusb-1.0-0"
         raise DependencyError("open3d", f"{hint} ({e})") from e
     return o3d
+
+
+def pycolmap() -> ModuleType:
+    """The ``pycolmap`` module, recent enough to have ``FeatureExtractionOptions``."""
+    try:
+        import pycolmap as pc
+    except ImportError as e:
+        raise DependencyError("pycolmap", f"{PYCOLMAP_HINT} ({e})") from e
+    if not hasattr(pc, "FeatureExtractionOptions"):
+        raise DependencyError(f"pycolmap {getattr(pc, '__version__', '?')} with FeatureExtractionOptions",
+                              "pip install -U 'pycolmap>=3.12'")
+    return pc
+
+
+def cv2() -> ModuleType:
+    """OpenCV's ``cv2`` module (the contrib build: ``ximgproc`` guided filters)."""
+    try:
+        import cv2 as cv
+    except ImportError as e:
+        raise DependencyError("opencv (cv2)", f"pip install 'opencv-contrib-python-headless>=4.8' ({e})") from e
+    return cv
+
+
+def pymeshlab() -> ModuleType:
+    """The ``pymeshlab`` module (mesh cleaning of the exports)."""
+    try:
+        import pymeshlab as pml
+    except ImportError as e:
+        raise DependencyError("pymeshlab", f"pip install 'pymeshlab>=2023.12' ({e})") from e
+    return pml
+
+
+def distributed() -> ModuleType:
+    """Dask's ``distributed`` module (the Dask executor; the ``distributed`` extra)."""
+    try:
+        import distributed as dd
+    except ImportError as e:
+        raise DependencyError("dask.distributed", DASK_HINT) from e
+    return dd
+
+
+def laspy() -> ModuleType:
+    """The ``laspy`` module (LAS/LAZ point clouds; the ``las`` extra)."""
+    try:
+        import laspy as lp
+    except ImportError as e:
+        raise DependencyError("laspy (LAS/LAZ point clouds)",
+                              "pip install laspy  (and 'lazrs' for .laz)") from e
+    return lp

@@ -1,10 +1,19 @@
 """`scan2cad db ...`: build, inspect and preview source databases."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import typer
+
+from scan2cad_jrd.database.build import build_database
+from scan2cad_jrd.database.ingest import IngestConfig
+from scan2cad_jrd.database.report import report_path, summarize
+from scan2cad_jrd.database.store import SourceDatabase
+from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.viz.contact_sheet import contact_sheet
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -24,11 +33,6 @@ def build(
     seed: int = typer.Option(0, "--seed", help="Sampling (and generator) seed."),
 ) -> None:
     """Build a source database and its report (DB.report.json beside it)."""
-    from scan2cad_jrd.database.build import build_database
-    from scan2cad_jrd.database.ingest import IngestConfig
-    from scan2cad_jrd.database.report import report_path
-    from scan2cad_jrd.errors import InputError
-
     try:
         config = IngestConfig(up_axis=up, max_parts=max_parts, category=category, units_scale=units_scale,
                               split=split, partnet_depth=partnet_depth, seed=seed)
@@ -50,11 +54,6 @@ def info(
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
     """Counts, part-count histogram, categories, contacts and symmetric fraction."""
-    import json
-
-    from scan2cad_jrd.database.report import summarize
-    from scan2cad_jrd.database.store import SourceDatabase
-
     s = summarize(SourceDatabase.open(database))
     if as_json:
         typer.echo(json.dumps(s, indent=2, sort_keys=True))
@@ -79,12 +78,6 @@ def preview(
     n: int = typer.Option(16, "--n", help="How many sources (evenly spread over the database)."),
 ) -> None:
     """A contact sheet of sources, one colour per part."""
-    import numpy as np
-
-    from scan2cad_jrd.database.store import SourceDatabase
-    from scan2cad_jrd.errors import InputError
-    from scan2cad_jrd.viz.contact_sheet import contact_sheet
-
     if n < 1:
         raise InputError(f"--n must be >= 1, got {n}")
     db = SourceDatabase.open(database)

@@ -5,10 +5,15 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+from rich.console import Console
+from rich.table import Table
 
 from scan2cad_jrd.cli.errors import record_traceback
 from scan2cad_jrd.cli.flags import config_from_flags
+from scan2cad_jrd.demo import DemoConfig, run_demo
 from scan2cad_jrd.errors import Scan2CADError
+from scan2cad_jrd.pipeline.outputs import LOG_NAME
+from scan2cad_jrd.pipeline.preflight import check_resources
 
 #: options that set :class:`~scan2cad_jrd.demo.DemoConfig` fields
 FLAG_FIELDS = {"seed": "seed", "n_objects": "n_objects", "workers": "workers", "progress": "progress"}
@@ -34,13 +39,6 @@ def demo(
 ) -> None:
     """Generate a small room, scan it with a virtual depth sensor, run scan_to_cad on the scan and
     print where the results and the report (index.html) are. Exit code 1 when the pipeline failed."""
-    from rich.console import Console
-    from rich.table import Table
-
-    from scan2cad_jrd.demo import DemoConfig, run_demo
-    from scan2cad_jrd.pipeline.outputs import LOG_NAME
-    from scan2cad_jrd.pipeline.preflight import check_resources
-
     check_resources(database=db, model=model)  # before the room is generated
     try:
         res = run_demo(out, config_from_flags(DemoConfig, FLAG_FIELDS, ctx.params),

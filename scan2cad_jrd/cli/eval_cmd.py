@@ -5,9 +5,15 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+from rich.console import Console
+from rich.table import Table as RichTable
 
 from scan2cad_jrd.cli.flags import config_from_flags
 from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.geometry.poisson import PoissonConfig
+from scan2cad_jrd.training.evaluate import TRACKS, EvalConfig
+from scan2cad_jrd.training.model_eval import evaluate_model_file
+from scan2cad_jrd.training.recipe import load_recipe
 
 #: options that set :class:`~scan2cad_jrd.training.evaluate.EvalConfig` fields
 FLAG_FIELDS = {"fit_points": "fit_points", "shortlist": "shortlist", "do_steps": "do.steps"}
@@ -34,11 +40,6 @@ def evaluate(
 ) -> None:
     """Evaluate MODEL on its test split: chamfer to the complete ground truth per category (x1e-2),
     scan -> output fidelity on partial scans, Recall@1/5 against the oracle's top-5."""
-    from scan2cad_jrd.geometry.poisson import PoissonConfig
-    from scan2cad_jrd.training.evaluate import TRACKS, EvalConfig
-    from scan2cad_jrd.training.model_eval import evaluate_model_file
-    from scan2cad_jrd.training.recipe import load_recipe
-
     chosen = tuple(t.strip() for t in tracks.split(",") if t.strip())
     bad = [t for t in chosen if t not in TRACKS]
     if bad or not chosen:
@@ -54,9 +55,6 @@ def evaluate(
 
 
 def _print_tables(tables) -> None:
-    from rich.console import Console
-    from rich.table import Table as RichTable
-
     console = Console()
     for t in tables:
         rt = RichTable(title=t.title)

@@ -13,7 +13,13 @@ from typing import List, Optional
 import typer
 
 from scan2cad_jrd import __version__
+from scan2cad_jrd.cli import data_cmd, db_cmd, demo_cmd, eval_cmd, reconstruct_cmd, run_cmd, synth_cmd, train_cmd
 from scan2cad_jrd.cli.errors import error_line, exit_code
+
+try:  # the click exceptions typer raises (typer >= 0.29 vendors its own copy of click)
+    from typer._click import exceptions as click_exceptions
+except ImportError:
+    from click import exceptions as click_exceptions
 
 logger = logging.getLogger(__name__)
 
@@ -43,49 +49,26 @@ def _root(
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", force=True)
 
 
-def _register() -> None:
-    """Attach the command groups. Imported lazily so `--help` stays fast and light."""
-    from scan2cad_jrd.cli import data_cmd
-
-    app.add_typer(data_cmd.app, name="data", help="Dataset manifests: write and verify.")
-    from scan2cad_jrd.cli import synth_cmd
-    app.add_typer(synth_cmd.app, name="synth", help="Synthetic data: shapes, scans, room scans, photo sets.")
-    from scan2cad_jrd.cli import run_cmd
-    app.command("run", help="Run the scan-to-CAD pipeline on scans, photo sets or object folders.")(run_cmd.run)
-    from scan2cad_jrd.cli import db_cmd
-    app.add_typer(db_cmd.app, name="db", help="Source databases: build, info, preview.")
-    from scan2cad_jrd.cli import train_cmd
-    app.command("train", help="Train the joint retrieval + deformation model from a preset.")(train_cmd.train)
-    from scan2cad_jrd.cli import reconstruct_cmd
-    app.command("reconstruct", help="Photos -> point cloud with COLMAP (pycolmap, CPU) + CPU densification.")(reconstruct_cmd.reconstruct_command)
-    from scan2cad_jrd.cli import eval_cmd
-    app.command("eval", help="Paper-style evaluation tables (Table 3, 6, partial scans) for a trained model.")(eval_cmd.evaluate)
-    from scan2cad_jrd.cli import demo_cmd
-    app.command("demo", help="A synthetic room scan through the whole pipeline, scored against its truth.")(demo_cmd.demo)
-
-
-_register()
-
-
-def _click_exceptions():
-    """The click exception module typer uses (typer >= 0.29 vendors its own copy of click)."""
-    try:
-        from typer._click import exceptions
-    except ImportError:
-        from click import exceptions
-    return exceptions
+app.add_typer(data_cmd.app, name="data", help="Dataset manifests: write and verify.")
+app.add_typer(synth_cmd.app, name="synth", help="Synthetic data: shapes, scans, room scans, photo sets.")
+app.command("run", help="Run the scan-to-CAD pipeline on scans, photo sets or object folders.")(run_cmd.run)
+app.add_typer(db_cmd.app, name="db", help="Source databases: build, info, preview.")
+app.command("train", help="Train the joint retrieval + deformation model from a preset.")(train_cmd.train)
+app.command("reconstruct", help="Photos -> point cloud with COLMAP (pycolmap, CPU) + CPU densification.")(
+    reconstruct_cmd.reconstruct_command)
+app.command("eval", help="Paper-style evaluation tables (Table 3, 6, partial scans) for a trained model.")(eval_cmd.evaluate)
+app.command("demo", help="A synthetic room scan through the whole pipeline, scored against its truth.")(demo_cmd.demo)
 
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Run the CLI and return the process exit code (the console script exits with it)."""
-    ce = _click_exceptions()
     try:
         rc = app(args=argv, standalone_mode=False)
         return rc if isinstance(rc, int) else 0
     except (typer.Abort, KeyboardInterrupt):
         typer.secho("aborted", err=True)
         return 130
-    except ce.ClickException as e:  # usage errors
+    except click_exceptions.ClickException as e:  # usage errors
         e.show()
         return 2
     except Exception as e:  # the project's errors, OS errors, bugs: one line, never a traceback

@@ -7,8 +7,10 @@ from typing import Optional
 
 import typer
 
+from scan2cad_jrd import deps
 from scan2cad_jrd.cli.flags import config_from_flags
-from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.errors import DependencyError, InputError
+from scan2cad_jrd.photos import ReconstructConfig, reconstruct
 
 #: options that set :class:`~scan2cad_jrd.photos.colmap.ReconstructConfig` fields
 FLAG_FIELDS = {"max_image_size": "max_image_size", "max_features": "max_features", "matcher": "matcher",
@@ -19,9 +21,9 @@ FLAG_FIELDS = {"max_image_size": "max_image_size", "max_features": "max_features
 def _quiet_colmap_unless_verbose() -> None:
     """COLMAP logs every step at INFO through glog; the CLI shows it only with ``--verbose``."""
     try:
-        import pycolmap
-    except ImportError:
-        return  # reconstruct() raises DependencyError with the install hint
+        pycolmap = deps.pycolmap()
+    except DependencyError:
+        return  # reconstruct() raises it again, with the install hint
     if logging.getLogger().getEffectiveLevel() > logging.DEBUG:
         pycolmap.logging.minloglevel = 1  # warnings and errors
 
@@ -41,8 +43,6 @@ def reconstruct_command(
     dense_image_size: int = typer.Option(640, "--dense-image-size", help="Long side (pixels) for the stereo densification."),
 ) -> None:
     """Reconstruct a photo folder and print the registration report."""
-    from scan2cad_jrd.photos import ReconstructConfig, reconstruct
-
     _quiet_colmap_unless_verbose()
     if intrinsics is not None and not intrinsics.is_file():
         raise InputError("intrinsics file not found", intrinsics)

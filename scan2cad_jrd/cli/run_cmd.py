@@ -5,16 +5,20 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
+from rich.console import Console
+from rich.table import Table
 
 from scan2cad_jrd.cli.errors import record_traceback
 from scan2cad_jrd.errors import InputError, Scan2CADError
+from scan2cad_jrd.pipeline.executors import DaskExecutor, LocalExecutor, SerialExecutor
+from scan2cad_jrd.pipeline.outputs import LOG_NAME
+from scan2cad_jrd.pipeline.preflight import check_resources
+from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
 
 app = typer.Typer(no_args_is_help=True)
 
 
 def _executor(name: str, workers: int, scheduler: Optional[str], scheduler_timeout: float = 10.0):
-    from scan2cad_jrd.pipeline.executors import DaskExecutor, LocalExecutor, SerialExecutor
-
     if workers < 1:
         raise InputError(f"--workers must be >= 1, got {workers}")
     if not scheduler_timeout > 0:
@@ -29,9 +33,6 @@ def _executor(name: str, workers: int, scheduler: Optional[str], scheduler_timeo
 
 
 def _print_summary(result, quiet: bool) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
     console = Console()
     if not quiet:
         table = Table(title=f"scan2cad run: {result.n_ok} ok, {result.n_failed} failed")
@@ -72,10 +73,6 @@ def run(
 
     Exit code 1 when any item failed (each failure is in OUT/<item>/status.json).
     """
-    from scan2cad_jrd.pipeline.preflight import check_resources
-    from scan2cad_jrd.pipeline.outputs import LOG_NAME
-    from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
-
     check_resources(database=db, model=model)  # a bad --db/--model fails here, before any item runs
     ex = _executor(executor, workers, scheduler, scheduler_timeout)
     options = RunOptions(force=force, progress=not quiet, resources={"database": db, "model": model})

@@ -8,6 +8,10 @@ import typer
 
 from scan2cad_jrd.cli.flags import SOURCE, config_from_flags
 from scan2cad_jrd.config.loader import config_from_mapping
+from scan2cad_jrd.synth.export import check_categories, make_photo_set, make_scan_set, make_scene_set, make_shape_set
+from scan2cad_jrd.synth.noise import NoiseConfig
+from scan2cad_jrd.synth.scanner import ScannerConfig
+from scan2cad_jrd.synth.scenes import SceneConfig
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -20,17 +24,11 @@ _CATS = typer.Option(None, "--category", "-c", help="Category to draw from (repe
 
 
 def _scanner(params):
-    from scan2cad_jrd.synth.noise import NoiseConfig
-    from scan2cad_jrd.synth.scanner import ScannerConfig
-
     return config_from_flags(ScannerConfig, SCANNER_FLAGS, params,
                              {"noise": NoiseConfig.clean() if params["clean"] else NoiseConfig()})
 
 
 def _scene_config(category: Optional[List[str]]):
-    from scan2cad_jrd.synth.export import check_categories
-    from scan2cad_jrd.synth.scenes import SceneConfig
-
     return config_from_mapping(SceneConfig, {"categories": check_categories(category or None)}, SOURCE)
 
 
@@ -52,8 +50,6 @@ def shapes(
     seed: int = _SEED,
 ) -> None:
     """Generated part-segmented shapes: one GLB (a named node per part) + JSON each."""
-    from scan2cad_jrd.synth.export import make_shape_set
-
     _check_n(n)
     _done(make_shape_set(out, n, category or None, seed), "shapes")
 
@@ -72,8 +68,6 @@ def scans(
     floor: bool = typer.Option(True, "--floor/--no-floor", help="Stand the object on a floor."),
 ) -> None:
     """Single-object partial scans: PLY with instance/part attributes + JSON ground truth."""
-    from scan2cad_jrd.synth.export import make_scan_set
-
     _check_n(n)
     _done(make_scan_set(out, n, category or None, seed, views, _scanner(ctx.params), floor), "scans")
 
@@ -91,8 +85,6 @@ def scenes(
     clean: bool = typer.Option(False, "--clean", help="No sensor noise."),
 ) -> None:
     """Room scans: PLY + JSON ground truth (poses, categories, source ids) + complete-shape samples."""
-    from scan2cad_jrd.synth.export import make_scene_set
-
     _check_n(n)
     _done(make_scene_set(out, n, seed, views, _scene_config(category), _scanner(ctx.params)), "room scans")
 
@@ -109,8 +101,6 @@ def photos(
     category: Optional[List[str]] = _CATS,
 ) -> None:
     """Textured photo sets of rooms: images + cameras.json (K, poses) + gt.json."""
-    from scan2cad_jrd.synth.export import make_photo_set
-
     _check_n(n)
     if image_format.lower() not in ("jpg", "jpeg", "png"):
         raise typer.BadParameter(f"--format must be jpg or png, got {image_format!r}")

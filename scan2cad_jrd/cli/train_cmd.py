@@ -9,6 +9,7 @@ import typer
 
 from scan2cad_jrd.cli.flags import nest
 from scan2cad_jrd.config.loader import merge_tables
+from scan2cad_jrd.training.recipe import load_recipe, run_recipe
 
 #: options that override preset values (None: the preset's): option -> the fields it sets
 OVERRIDE_FIELDS = {"steps": ("joint.steps",), "seed": ("joint.seed",), "device": ("joint.device", "pretrain.device")}
@@ -37,8 +38,6 @@ def train(
         "instead of pre-training."),
 ) -> None:
     """Train the joint retrieval + deformation model: DF pre-training, then joint training."""
-    from scan2cad_jrd.training.recipe import load_recipe, run_recipe
-
     recipe = load_recipe(preset, preset_overrides(ctx.params))
     res = run_recipe(recipe, out, cache_dir=cache, init_deformation=init_deformation)
     typer.echo(f"model: {res.model_path}")

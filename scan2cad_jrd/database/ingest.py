@@ -16,15 +16,20 @@ build can record a model that fails to load and go on.
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
 
+import numpy as np
+
+from scan2cad_jrd.database.partnet import read_partnet_model
 from scan2cad_jrd.database.procedural import procedural_sources
 from scan2cad_jrd.database.segment import SegmentConfig
 from scan2cad_jrd.errors import InputError, PathLike
+from scan2cad_jrd.io.meshes import read_mesh_parts
 from scan2cad_jrd.structures.cad_source import CADSource, PartMesh
 
 log = logging.getLogger(__name__)
@@ -182,14 +187,10 @@ def _unique_id(wanted: str, used: Dict[str, int]) -> str:
 
 
 def _file_loader(path: Path, config: IngestConfig) -> Callable[[], List[PartMesh]]:
-    from scan2cad_jrd.io.meshes import read_mesh_parts
-
     return lambda: read_mesh_parts(path, up_axis=config.up_axis, units_scale=config.units_scale)
 
 
 def _folder_loader(folder: Path, files: Sequence[Path], config: IngestConfig) -> Callable[[], List[PartMesh]]:
-    from scan2cad_jrd.io.meshes import read_mesh_parts
-
     def load() -> List[PartMesh]:
         parts: List[PartMesh] = []
         for f in files:
@@ -202,8 +203,6 @@ def _folder_loader(folder: Path, files: Sequence[Path], config: IngestConfig) ->
 
 def _concat(parts: Sequence[PartMesh], name: str, label: str = "part") -> PartMesh:
     """One part made of all of ``parts``."""
-    import numpy as np
-
     offs = np.cumsum([0] + [len(m.vertices) for m in parts[:-1]])
     return PartMesh(
         np.concatenate([m.vertices for m in parts]),
@@ -242,8 +241,6 @@ def mesh_folder_inputs(root: Path, config: IngestConfig) -> List[ModelInput]:
 
 def partnet_inputs(root: Path, config: IngestConfig) -> List[ModelInput]:
     """Every folder under ``root`` with a ``result.json`` is a PartNet model."""
-    from scan2cad_jrd.database.partnet import read_partnet_model
-
     out = []
     used: Dict[str, int] = {}
     for rj in sorted(root.rglob("result.json")):
@@ -261,8 +258,6 @@ def partnet_inputs(root: Path, config: IngestConfig) -> List[ModelInput]:
 
 def _partnet_category(model_dir: Path, config: IngestConfig, root: Path) -> str:
     """PartNet names the category in ``meta.json`` (``model_cat``); else the folder words."""
-    import json
-
     if config.category:
         return config.category
     meta = model_dir / "meta.json"
@@ -285,8 +280,6 @@ def shapenet_inputs(root: Path, config: IngestConfig) -> List[ModelInput]:
         rel = d.relative_to(root).as_posix() if d != root else d.name
 
         def load(f=f, name=d.name) -> List[PartMesh]:
-            from scan2cad_jrd.io.meshes import read_mesh_parts
-
             parts = read_mesh_parts(f, up_axis=config.up_axis, units_scale=config.units_scale)
             return [_concat(parts, name)] if len(parts) > 1 else parts
 

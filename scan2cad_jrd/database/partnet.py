@@ -15,6 +15,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from scan2cad_jrd.errors import InputError, PathLike
+from scan2cad_jrd.io.meshes import read_mesh_parts
 from scan2cad_jrd.structures.cad_source import PartMesh
 
 
@@ -62,8 +63,6 @@ def read_partnet_model(
 
     Raises InputError naming the file for a missing/corrupt ``result.json``, a missing OBJ or no parts.
     """
-    from scan2cad_jrd.io.meshes import read_mesh_parts
-
     d = Path(model_dir)
     rj = d / "result.json"
     if not rj.is_file():

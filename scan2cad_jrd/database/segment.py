@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import List, Optional, Sequence
 
 import numpy as np
+import trimesh
 
 from scan2cad_jrd.database.geometry import part_areas
 from scan2cad_jrd.database.proximity import make_probes, part_distance_matrix
@@ -44,8 +45,6 @@ class SegmentConfig:
 def component_labels(vertices: np.ndarray, faces: np.ndarray, *, weld_distance: float) -> np.ndarray:
     """(F,) int64 connected-component label of each face (edge adjacency after welding vertices on
     a grid of ``weld_distance``); labels are ordered by decreasing component area."""
-    import trimesh
-
     if len(faces) == 0:
         return np.zeros(0, np.int64)
     keys = np.round(np.asarray(vertices, np.float64) / weld_distance).astype(np.int64)

@@ -25,6 +25,7 @@ import logging
 from pathlib import Path
 from typing import Dict, Iterator, List, Optional, Sequence, Union
 
+import h5py
 import numpy as np
 
 from scan2cad_jrd.database.record import SourceRecord
@@ -45,12 +46,6 @@ _ARRAYS = (
     ("contact_points", np.float64), ("projection", np.float32), ("symmetry_plane", np.float64),
 )
 _ATTRS = ("source_id", "category", "names", "labels", "meta")
-
-
-def _h5py():
-    import h5py  # a core dependency; imported lazily
-
-    return h5py
 
 
 def _json(obj) -> str:
@@ -129,7 +124,6 @@ class DatabaseWriter:
         self.checksum: Optional[str] = None
 
     def __enter__(self) -> "DatabaseWriter":
-        h5py = _h5py()
         self._stack = contextlib.ExitStack()
         tmp = self._stack.enter_context(atomic_path(self.path, suffix=".h5"))
         self._file = h5py.File(tmp, "w", track_order=True)
@@ -151,7 +145,7 @@ class DatabaseWriter:
             grp.create_dataset(k, data=a, track_times=False,
                                **({"compression": "gzip", "compression_opts": 4} if a.size > 4096 else {}))
         for k, v in attrs.items():
-            grp.create_dataset(k, data=v, dtype=_h5py().string_dtype(), track_times=False)
+            grp.create_dataset(k, data=v, dtype=h5py.string_dtype(), track_times=False)
         s = record.source
         self.index.append({
             "id": sid, "category": s.category, "group": name, "sha256": sha,
@@ -168,7 +162,7 @@ class DatabaseWriter:
                 self._file.attrs["format"] = FORMAT_NAME
                 self._file.attrs["version"] = FORMAT_VERSION
                 self._file.attrs["checksum"] = self.checksum
-                sdt = _h5py().string_dtype()
+                sdt = h5py.string_dtype()
                 self._file.create_dataset("build_config", data=self.build_config, dtype=sdt, track_times=False)
                 self._file.create_dataset("index", data=_json(self.index), dtype=sdt, track_times=False)
             self._file.close()
@@ -235,7 +229,6 @@ class SourceDatabase:
     @staticmethod
     @contextlib.contextmanager
     def _h5(path: Path) -> Iterator:
-        h5py = _h5py()
         try:
             f = h5py.File(path, "r")
         except OSError as e:

@@ -21,8 +21,9 @@ from pathlib import Path
 from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
+import trimesh
 
-from scan2cad_jrd.errors import DependencyError
+from scan2cad_jrd import deps
 from scan2cad_jrd.geometry.deform import deform_points
 from scan2cad_jrd.geometry.transforms import apply_transform
 from scan2cad_jrd.io.atomic import atomic_path
@@ -100,14 +101,6 @@ class CleanMesh:
     vertex_part: np.ndarray
 
 
-def _pymeshlab():
-    try:
-        import pymeshlab
-    except ImportError as e:
-        raise DependencyError("pymeshlab", "pip install pymeshlab") from e
-    return pymeshlab
-
-
 def _signed_volume(v: np.ndarray, f: np.ndarray) -> float:
     # Divergence theorem on the triangle fan from the origin: one line of numpy, no library needed.
     return float(np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])).sum() / 6.0)
@@ -119,7 +112,7 @@ def clean_part(vertices: np.ndarray, faces: np.ndarray, name: str = "mesh") -> T
 
     vertices (V, 3) float, faces (F, 3) int → ``(vertices (V', 3) float64, faces (F', 3) int64)``.
     """
-    pymeshlab = _pymeshlab()
+    pymeshlab = deps.pymeshlab()
     v = as_array(f"{name} vertices", vertices, np.float64, (None, 3))
     f = as_array(f"{name} faces", faces, np.int32, (None, 3))
     if len(f) == 0:
@@ -144,7 +137,7 @@ def clean_part(vertices: np.ndarray, faces: np.ndarray, name: str = "mesh") -> T
 
 def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     """Area-weighted vertex normals (V, 3) via pymeshlab's ``compute_normal_per_vertex``."""
-    pymeshlab = _pymeshlab()
+    pymeshlab = deps.pymeshlab()
     if len(f) == 0:
         return np.zeros_like(v)
     ms = pymeshlab.MeshSet()
@@ -176,8 +169,6 @@ def merge_clean(parts: Sequence[PartMesh]) -> CleanMesh:
 
 def write_clean_mesh(path: Path, mesh: CleanMesh, vertex_colors: Optional[np.ndarray] = None) -> Path:
     """Write a CleanMesh with its vertex normals as PLY (binary) or OBJ, atomically."""
-    import trimesh
-
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".ply", ".obj"):

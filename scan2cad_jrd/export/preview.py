@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
+from PIL import Image, ImageDraw
 
 from scan2cad_jrd.export.meshes import part_colors
 from scan2cad_jrd.io.atomic import atomic_path
@@ -66,8 +67,6 @@ def _mesh_list(parts: Sequence[PartMesh]):
 
 
 def _title(img: np.ndarray, text: str) -> np.ndarray:
-    from PIL import Image, ImageDraw
-
     im = Image.fromarray(img)
     ImageDraw.Draw(im).text((6, 4), text, fill=(30, 30, 30))
     return np.asarray(im)
@@ -104,8 +103,6 @@ def render_preview(points_object: np.ndarray, source_parts: Sequence[PartMesh], 
 
 def write_png(path: Path, image: np.ndarray) -> Path:
     """Write an (H, W, 3) uint8 image as PNG atomically."""
-    from PIL import Image
-
     arr = np.asarray(image)
     if arr.ndim != 3 or arr.shape[2] != 3 or arr.dtype != np.uint8:
         raise ValueError(f"image must be (H, W, 3) uint8, got {arr.shape} {arr.dtype}")

@@ -11,6 +11,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
+from scan2cad_jrd.deps import open3d
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.structures import PointCloud
 
@@ -218,7 +219,7 @@ def voxel_size_for_target(points: np.ndarray, target: int, tolerance: float = 0.
 
 
 def _o3d_cloud(points: np.ndarray):
-    import open3d as o3d
+    o3d = open3d()
 
     pcd = o3d.geometry.PointCloud()
     pcd.points = o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64))

@@ -23,7 +23,9 @@ from typing import List, Optional, Sequence, Tuple
 import numpy as np
 from scipy.spatial import cKDTree
 
+from scan2cad_jrd.deps import open3d
 from scan2cad_jrd.errors import InputError, PathLike
+from scan2cad_jrd.io.points import POINT_SUFFIXES, read_points
 from scan2cad_jrd.structures import PointCloud
 
 logger = logging.getLogger(__name__)
@@ -121,7 +123,7 @@ def median_spacing(points: np.ndarray) -> float:
     """Median nearest-neighbour distance of ``points`` (N, 3) (0 for fewer than 2 points)."""
     if len(points) < 2:
         return 0.0
-    import open3d as o3d
+    o3d = open3d()
 
     pcd = o3d.geometry.PointCloud()
     pcd.points = o3d.utility.Vector3dVector(np.ascontiguousarray(points, np.float64))
@@ -132,7 +134,7 @@ def dbscan_labels(points: np.ndarray, eps: float, min_points: int) -> np.ndarray
     """(N,) int64 Open3D DBSCAN labels of ``points`` (N, 3); -1 is noise."""
     if len(points) == 0:
         return np.zeros(0, np.int64)
-    import open3d as o3d
+    o3d = open3d()
 
     pcd = o3d.geometry.PointCloud()
     pcd.points = o3d.utility.Vector3dVector(np.ascontiguousarray(points, np.float64))
@@ -397,8 +399,6 @@ def instances_from_clouds(clouds: Sequence[PointCloud]) -> Tuple[PointCloud, Seg
 
 def instances_from_folder(folder: PathLike, suffixes: Optional[Sequence[str]] = None) -> Tuple[PointCloud, SegmentResult]:
     """Read every point file in ``folder`` (sorted by name) as one object; see :func:`instances_from_clouds`."""
-    from scan2cad_jrd.io.points import POINT_SUFFIXES, read_points
-
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError("not a folder of per-object point clouds", folder)

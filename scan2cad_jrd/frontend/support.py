@@ -20,6 +20,7 @@ from typing import List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
+from scan2cad_jrd.deps import open3d
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.frontend.margins import MarginConfig, MarginGrid, band_from_residuals, floor_margin_grid
 from scan2cad_jrd.geometry.planes import PlaneSearchConfig, Surface, angle_deg, extract_planes, fit_plane, \
@@ -222,7 +223,7 @@ def _vertical_planes(points: np.ndarray, up: np.ndarray, heights: np.ndarray, co
     RANSAC over the whole scan rarely samples a small wall once floor and furniture dominate, so it
     is run again on the points whose estimated normal (Open3D, on a seeded subsample) is horizontal.
     """
-    import open3d as o3d
+    o3d = open3d()
 
     rng = np.random.default_rng([config.seed, 7])
     sel = np.flatnonzero(heights > 3 * config.distance_threshold)

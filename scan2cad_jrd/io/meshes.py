@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
+import trimesh
 
 from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.io.atomic import atomic_path
@@ -44,12 +45,6 @@ def _check_scale(units_scale: float) -> float:
     if not (np.isfinite(s) and s > 0):
         raise ValueError(f"units_scale must be a positive finite number, got {units_scale!r}")
     return s
-
-
-def _require_trimesh():
-    import trimesh  # a core dependency; imported lazily to keep `import scan2cad_jrd.io` light
-
-    return trimesh
 
 
 # ----------------------------------------------------------------------------------------- reading
@@ -135,7 +130,6 @@ def _obj_split(path: Path) -> Tuple[Dict, List[str]]:
 
 def _load_scene(path: Path):
     """Load ``path`` with trimesh as a Scene; returns ``(scene, node names in file order)``."""
-    trimesh = _require_trimesh()
     suffix = path.suffix.lower()
     kwargs: Dict = {"process": False, "maintain_order": True}
     order: List[str] = []
@@ -161,7 +155,6 @@ def read_trimesh_parts(path: PathLike, *, up_axis: str = "z", units_scale: float
     scale = _check_scale(units_scale)
     p = check_input_file(path, MESH_SUFFIXES, "mesh")
     _sniff_mesh(p)
-    trimesh = _require_trimesh()
     scene, order = _load_scene(p)
     rank = {name: i for i, name in enumerate(order)}
     nodes = list(scene.graph.nodes_geometry)
@@ -263,7 +256,6 @@ def _rgba8(colors, n: int, what: str) -> np.ndarray:
 
 
 def _trimesh_of(vertices, faces, vertex_colors=None, name: str = "mesh"):
-    trimesh = _require_trimesh()
     part = PartMesh(vertices=vertices, faces=faces, name=name)  # validates shapes, finiteness, indices
     if len(part.faces) == 0:
         raise ValueError(f"mesh {name!r} has no faces (faces shape {part.faces.shape})")
@@ -317,7 +309,6 @@ def write_scene_glb(
     the glTF Y-up convention, which :func:`read_mesh_parts` with ``up_axis="y"`` undoes.
     Round-trips with :func:`read_mesh_parts` (names, order, float32 coordinates).
     """
-    trimesh = _require_trimesh()
     p = _check_write_suffix(path, {".glb"})
     rot = up_rotation(up_axis).T  # inverse rotation: Z-up -> file frame
     if not parts:

@@ -17,8 +17,10 @@ from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
+import trimesh
 
-from scan2cad_jrd.errors import DependencyError, InputError, PathLike
+from scan2cad_jrd import deps
+from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.geometry.surface import sample_surface
 from scan2cad_jrd.io.atomic import atomic_path
 from scan2cad_jrd.io.checks import check_input_file, read_head, wrong_format
@@ -125,7 +127,7 @@ def _finish(
 
 def _read_open3d(path: Path) -> Tuple[np.ndarray, Optional[np.ndarray], Optional[np.ndarray], Dict[str, np.ndarray]]:
     """PLY/PCD via ``o3d.t.io.read_point_cloud``: ``(points, normals, colors, integer attributes)``."""
-    import open3d as o3d
+    o3d = deps.open3d()
 
     suffix = path.suffix.lower()
     if suffix == ".ply":
@@ -294,10 +296,7 @@ def _read_text(path: Path):
 
 
 def _read_las(path: Path):
-    try:
-        import laspy
-    except ImportError as e:
-        raise DependencyError("laspy (LAS/LAZ point clouds)", "pip install laspy  (and 'lazrs' for .laz)") from e
+    laspy = deps.laspy()
     try:
         las = laspy.read(str(path))
     except Exception as e:  # laspy raises LaspyException and others
@@ -387,7 +386,6 @@ def read_scan(
     verts, faces, vcol, vpart = _merge_visual_parts(parts)
     if sample_surface is None:
         return _finish(p, verts, colors=vcol, attributes={"part": vpart}, min_points=min_points, units_scale=1.0)
-    import trimesh
 
     mesh = trimesh.Trimesh(vertices=verts, faces=faces, process=False)
     samples, face_idx, bary = _sample(mesh, int(sample_surface), seed)
@@ -402,8 +400,6 @@ def read_scan(
 
 def _sample(mesh, count: int, seed: int):
     """trimesh's area-weighted sampler: ``(points (count, 3), face index (count,), barycentric (count, 3))``."""
-    import trimesh
-
     pts, face_idx = sample_surface(mesh.vertices, mesh.faces, count, seed)
     tri = mesh.triangles[face_idx]
     bary = trimesh.triangles.points_to_barycentric(tri, pts)
@@ -483,7 +479,7 @@ def write_points(path: PathLike, cloud: PointCloud) -> Path:
 
 
 def _write_ply(path: Path, cloud: PointCloud) -> None:
-    import open3d as o3d
+    o3d = deps.open3d()
 
     pc = o3d.t.geometry.PointCloud()
     pc.point["positions"] = o3d.core.Tensor(cloud.points)

@@ -28,7 +28,8 @@ from typing import Dict, Iterator, List, Optional, Tuple
 
 import numpy as np
 
-from scan2cad_jrd.errors import DependencyError, InputError, PathLike, StageError
+from scan2cad_jrd import deps
+from scan2cad_jrd.errors import InputError, PathLike, StageError
 from scan2cad_jrd.io.atomic import atomic_path, write_json_atomic
 from scan2cad_jrd.photos.densify import DenseConfig, densify_views, load_view
 from scan2cad_jrd.photos.gravity import GravityConfig, GravityEstimate, ScaleHint, estimate_gravity, resolve_scale
@@ -227,19 +228,6 @@ class ReconstructionResult:
         return c
 
 
-def _pycolmap():
-    try:
-        import pycolmap
-    except ImportError as e:  # pragma: no cover - pycolmap is a declared dependency
-        raise DependencyError("pycolmap", "pip install 'pycolmap>=3.12' (CPU wheels on PyPI)") from e
-    if not hasattr(pycolmap, "FeatureExtractionOptions"):
-        raise DependencyError(
-            f"pycolmap {getattr(pycolmap, '__version__', '?')} with FeatureExtractionOptions",
-            "pip install -U 'pycolmap>=3.12'",
-        )
-    return pycolmap
-
-
 class _Timer:
     """Collects seconds per step into a dict."""
 
@@ -295,7 +283,7 @@ def _write_model(rec, target: Path) -> None:
 
 def write_ply(path: PathLike, cloud: PointCloud) -> Path:
     """Write ``cloud`` (points and colours) as a binary PLY with Open3D, atomically."""
-    import open3d as o3d
+    o3d = deps.open3d()
 
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud.points))
     if cloud.colors is not None:
@@ -568,7 +556,7 @@ def reconstruct(
     photos = {p.name: p for p in folder.photos}
     names = folder.names
     out_dir.mkdir(parents=True, exist_ok=True)
-    pycolmap = _pycolmap()
+    pycolmap = deps.pycolmap()
 
     rec = _model(pycolmap, image_dir, given, out_dir, names, K, single, config, report, timer)
     model_path = out_dir / SPARSE_DIR

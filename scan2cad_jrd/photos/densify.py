@@ -18,6 +18,7 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from scan2cad_jrd import deps
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.geometry.transforms import apply_transform
 from scan2cad_jrd.photos.intrinsics import opencv_from_colmap_K, scale_K
@@ -171,7 +172,7 @@ def select_pairs(cam_from_world, points, visibility, config: DenseConfig = Dense
 
 
 def _rectify(a: StereoView, b: StereoView, alpha: float):
-    import cv2
+    cv2 = deps.cv2()
 
     h, w = a.image.shape[:2]
     rel = b.cam_from_world @ np.linalg.inv(a.cam_from_world)  # cam_b from cam_a
@@ -184,7 +185,7 @@ def _rectify(a: StereoView, b: StereoView, alpha: float):
 
 def _local_std(image: np.ndarray, size: int) -> np.ndarray:
     """(H, W) float32 standard deviation of the grey levels in a ``size`` x ``size`` window."""
-    import cv2
+    cv2 = deps.cv2()
 
     g = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
     m = cv2.boxFilter(g, -1, (size, size))
@@ -201,7 +202,7 @@ def _sgbm(left: np.ndarray, right: np.ndarray, valid_left: np.ndarray, valid_rig
     textured (``min_texture``), its match lies inside the right photo and the right-view disparity
     agrees within ``lr_max_diff`` (left-right consistency).
     """
-    import cv2
+    cv2 = deps.cv2()
 
     bs = cfg.block_size
     h, w = left.shape[:2]
@@ -255,7 +256,7 @@ def densify_pair(
     in front of both cameras. Returns empty arrays when the pair cannot be matched (no depth range,
     too wide a disparity search).
     """
-    import cv2
+    cv2 = deps.cv2()
 
     for v in (a, b):
         if v.image.ndim != 3 or v.image.shape[2] != 3 or v.image.dtype != np.uint8:
@@ -330,7 +331,7 @@ def fuse_points(
 
     points : list of (P_k, 3) float64; colors : list of (P_k, 3) float32 in [0, 1].
     """
-    import open3d as o3d
+    o3d = deps.open3d()
 
     pts = np.concatenate([np.asarray(p, np.float64).reshape(-1, 3) for p in points]) if points else np.zeros((0, 3))
     col = np.concatenate([np.asarray(c, np.float64).reshape(-1, 3) for c in colors]) if colors else np.zeros((0, 3))
@@ -386,7 +387,7 @@ def load_view(path, K, dist, cam_from_world, max_image_size: int, name: str = ""
     K : (3, 3) COLMAP-convention intrinsics for an image of ``camera_size`` (width, height; default:
     the file's own size). Raises InputError when the image cannot be read.
     """
-    import cv2
+    cv2 = deps.cv2()
 
     # The stored pixels, as COLMAP saw them: OpenCV would otherwise apply the EXIF orientation.
     img = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)

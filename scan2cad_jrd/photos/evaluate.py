@@ -13,6 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from scan2cad_jrd.deps import open3d
 from scan2cad_jrd.geometry.surface import point_mesh_distance
 from scan2cad_jrd.geometry.transforms import apply_transform
 from scan2cad_jrd.structures._checks import as_array
@@ -32,7 +33,7 @@ def similarity_align(source, target) -> np.ndarray:
 
     source, target : (N, 3) float64 corresponding points, N >= 3 and not all collinear.
     """
-    import open3d as o3d
+    o3d = open3d()
 
     src = as_array("source", source, np.float64, (None, 3))
     dst = as_array("target", target, np.float64, (len(src), 3))
@@ -76,7 +77,7 @@ def accuracy_completeness(points, vertices, faces, surface_samples, threshold: f
 
     All inputs in the same (true) frame; ``threshold`` in its units.
     """
-    import open3d as o3d
+    o3d = open3d()
 
     pts = as_array("points", points, np.float64, (None, 3))
     gt = as_array("surface_samples", surface_samples, np.float64, (None, 3))

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Dict, List, Tuple
 
 import numpy as np
+from PIL import Image, UnidentifiedImageError
 
 from scan2cad_jrd.errors import InputError, PathLike
 
@@ -97,8 +98,6 @@ def inspect_photo(path: PathLike) -> PhotoInfo:
 
     Raises InputError naming the file when it is empty or does not decode.
     """
-    from PIL import Image, UnidentifiedImageError
-
     p = Path(path)
     if p.stat().st_size == 0:
         raise InputError("image file is empty (0 bytes)", p)

@@ -21,7 +21,10 @@ import uuid
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Dict, List, Optional, Sequence
 
-from scan2cad_jrd.errors import DependencyError, InputError
+import torch
+
+from scan2cad_jrd import deps
+from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.pipeline.jobs import ItemJob, ItemStatus, failed_status, run_item, write_status
 from scan2cad_jrd.pipeline.resources import ResourceCache
 
@@ -29,7 +32,6 @@ logger = logging.getLogger(__name__)
 
 OnResult = Callable[[int, ItemStatus], None]
 THREAD_ENV_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
-DASK_HINT = 'pip install "scan2cad_jrd[distributed]"'
 
 
 def available_cores() -> int:
@@ -49,10 +51,6 @@ def limit_threads(threads: int) -> None:
     """Cap this process's thread pools at ``threads`` (environment for OpenMP/BLAS, and torch)."""
     for var in THREAD_ENV_VARS:
         os.environ[var] = str(threads)
-    try:
-        import torch
-    except ImportError:
-        return
     torch.set_num_threads(threads)
 
 
@@ -199,16 +197,8 @@ class LocalExecutor(Executor):
 _DASK_PLUGIN = "scan2cad-resources"
 
 
-def _import_distributed():
-    try:
-        import distributed
-    except ImportError as e:
-        raise DependencyError("dask.distributed", DASK_HINT) from e
-    return distributed
-
-
 def _make_worker_plugin(threads: int):
-    distributed = _import_distributed()
+    distributed = deps.distributed()
 
     class ResourcePlugin(distributed.WorkerPlugin):
         """Gives each Dask worker one ResourceCache and caps its thread pools."""
@@ -227,8 +217,7 @@ def _make_worker_plugin(threads: int):
 
 
 def _dask_task(job: ItemJob) -> ItemStatus:
-    import distributed
-
+    distributed = deps.distributed()
     worker = distributed.get_worker()
     plugin = worker.plugins.get(_DASK_PLUGIN)
     cache = getattr(plugin, "cache", None) or ResourceCache()
@@ -247,7 +236,7 @@ class DaskExecutor(Executor):
 
     def __init__(self, scheduler_address: Optional[str] = None, workers: int = 2,
                  threads: Optional[int] = None, connect_timeout: float = 10.0) -> None:
-        _import_distributed()
+        deps.distributed()  # DependencyError with the install hint before anything runs
         if not isinstance(workers, int) or workers < 1:
             raise InputError(f"workers must be a positive integer, got {workers!r}")
         if not connect_timeout > 0:
@@ -264,7 +253,7 @@ class DaskExecutor(Executor):
     def run(self, jobs: Sequence[ItemJob], on_result: Optional[OnResult] = None) -> List[ItemStatus]:
         if not jobs:
             return []
-        distributed = _import_distributed()
+        distributed = deps.distributed()
         cluster = None
         if self.scheduler_address:
             try:

@@ -2,7 +2,7 @@
 
 Without this a bad ``--model`` or ``--db`` is found only by the first model stage, after the
 front-end has run, and once per item. :func:`check_resources` opens the given files (the database
-with :func:`~scan2cad_jrd.pipeline.resources.open_source_database`, the model with
+with :meth:`~scan2cad_jrd.database.store.SourceDatabase.open`, the model with
 :func:`~scan2cad_jrd.models.loading.load_model`) and, when either was given, checks that the
 database the run will use (``--db``, else the one the model records) holds the model's sources with
 the same part counts. Built-in defaults that
@@ -14,11 +14,11 @@ import logging
 from pathlib import Path
 from typing import Optional
 
+from scan2cad_jrd.database.store import SourceDatabase
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.models.default import default_model_path
 from scan2cad_jrd.models.joint_model import model_source_indices
 from scan2cad_jrd.models.loading import load_model
-from scan2cad_jrd.pipeline.resources import open_source_database
 
 logger = logging.getLogger(__name__)
 
@@ -34,7 +34,7 @@ def check_resources(database: Optional[Path] = None, model: Optional[Path] = Non
     db = None
     if database is not None:
         try:
-            db = open_source_database(Path(database))
+            db = SourceDatabase.open(Path(database))
         except InputError as e:
             raise InputError(f"--db is not a usable source database: {e.reason}; {DB_HINT}", e.path or database) from e
     loaded = None
@@ -44,8 +44,8 @@ def check_resources(database: Optional[Path] = None, model: Optional[Path] = Non
         except InputError as e:
             raise InputError(f"--model is not a usable model: {e.reason}; {MODEL_HINT}", e.path or model) from e
     model_path = Path(model) if model is not None else default_model_path()
-    if db is None:  # the run uses the database the model records (the default one for the bundled model)
-        db = loaded.recorded_database() if loaded is not None else open_source_database(None)
+    if db is None:  # no --db: the run uses the database the model records (here --model was given)
+        db = loaded.recorded_database()
     try:
         model_source_indices(model_path, db)
     except InputError as e:

@@ -1,20 +1,22 @@
 """The stage registry: stage name → Stage class, passed around explicitly (no global state).
 
-:func:`default_registry` builds one by importing the stage modules at call time. Each such module
-defines its stages and a ``register_stages(registry)`` function. A pipeline naming a stage the
+:func:`default_registry` builds one from the stage modules of :mod:`scan2cad_jrd.pipeline.stages`
+(imported here, at the top: the stage graph is part of the import graph). Each such module defines its
+stages and a ``register_stages(registry)`` function. A pipeline naming a stage the
 registry does not hold fails to load with "unknown stage X (available: ...)".
 
-Adding a stage: write its module with ``register_stages`` and add the module and its stage names to
-:data:`KNOWN_STAGE_MODULES`.
+Adding a stage: write its module with ``register_stages``, import it here and add it and its stage
+names to :data:`KNOWN_STAGE_MODULES`.
 """
 from __future__ import annotations
 
-import importlib
 from pathlib import Path
+from types import ModuleType
 from typing import Dict, Iterable, List, Mapping, Optional, Tuple
 
 from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.pipeline.stage import Stage
+from scan2cad_jrd.pipeline.stages import export, frontend, model, objects, read, reconstruct, report
 
 #: module → the stage names it provides (in pipeline order).
 KNOWN_STAGE_MODULES: Mapping[str, Tuple[str, ...]] = {
@@ -26,6 +28,7 @@ KNOWN_STAGE_MODULES: Mapping[str, Tuple[str, ...]] = {
     "scan2cad_jrd.pipeline.stages.export": ("export",),
     "scan2cad_jrd.pipeline.stages.report": ("report",),
 }
+_MODULES: Mapping[str, ModuleType] = {m.__name__: m for m in (read, reconstruct, frontend, objects, model, export, report)}
 
 
 class StageRegistry:
@@ -66,10 +69,10 @@ class StageRegistry:
 
 
 def default_registry() -> StageRegistry:
-    """A registry holding every stage of :data:`KNOWN_STAGE_MODULES` (imports the stage modules now)."""
+    """A registry holding every stage of :data:`KNOWN_STAGE_MODULES`."""
     reg = StageRegistry()
     for module_name, names in KNOWN_STAGE_MODULES.items():
-        importlib.import_module(module_name).register_stages(reg)
+        _MODULES[module_name].register_stages(reg)
         missing = [n for n in names if n not in reg]
         if missing:
             raise RuntimeError(f"{module_name} did not register the stages {missing}")

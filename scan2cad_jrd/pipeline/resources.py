@@ -19,6 +19,7 @@ from scan2cad_jrd.io.checksums import sha256_file
 
 logger = logging.getLogger(__name__)
 
+
 def file_checksum(path: Optional[Path]) -> str:
     """Checksum of a resource: ``"<size>:<sha256>"``; a folder hashes its sorted files; None → "default"."""
     if path is None:
@@ -73,12 +74,3 @@ class ResourceCache:
                 self._values[key] = loader(path)
                 self.loads += 1
             return self._values[key]
-
-
-def open_source_database(path: Optional[Path]):
-    """The source database at ``path`` (``SourceDatabase.open``), or the built-in default one."""
-    from scan2cad_jrd import database
-
-    if path is None:
-        return database.default_database()
-    return database.SourceDatabase.open(path)

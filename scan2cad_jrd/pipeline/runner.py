@@ -26,7 +26,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, Iterator, List, Mapping, Optional, Sequence, Union
 
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
 from scan2cad_jrd.errors import InputError, PathLike
+from scan2cad_jrd.export.report import write_index
 from scan2cad_jrd.io.atomic import write_json_atomic
 from scan2cad_jrd.pipeline.config import Pipeline, default_pipeline_name, load_pipeline
 from scan2cad_jrd.pipeline.executors import Executor, SerialExecutor
@@ -167,8 +171,6 @@ def resolve_pipelines(items: Sequence[Item], pipeline: PipelineArg, registry: St
 def _progress(enabled: bool, total: int):
     if not enabled:
         return contextlib.nullcontext(None)
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                     TextColumn("{task.fields[last]}"), TimeElapsedColumn(), console=Console(stderr=True),
@@ -264,8 +266,6 @@ def run_batch(inputs: Union[Sequence[PathLike], Sequence[Item]], out_dir: PathLi
             summary_path = write_json_atomic(out / SUMMARY_NAME, summary_json(ordered, pipes, skipped))
             index_path = None
             if options.write_index:
-                from scan2cad_jrd.export.report import write_index
-
                 index_path = write_index(out, ordered)
             n_ok = sum(s.ok for s in ordered)
             logger.info("batch done: %d ok, %d failed", n_ok, len(ordered) - n_ok)

@@ -14,11 +14,14 @@ from dataclasses import dataclass, field
 from typing import Callable, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
+import trimesh
+from scipy.spatial import ConvexHull
 
 from scan2cad_jrd.geometry.surface import sample_surface
 from scan2cad_jrd.geometry.transforms import apply_transform, rotation_z, yaw_transform
 from scan2cad_jrd.structures import CADSource
 from scan2cad_jrd.synth.cameras import SeedLike, as_generator, scan_trajectory
+from scan2cad_jrd.synth.furniture import CATEGORIES, random_shape
 from scan2cad_jrd.synth.scanner import LabelledMesh, RaycastTarget, ScannerConfig, ScanResult, Shader, scan_meshes
 
 log = logging.getLogger(__name__)
@@ -33,15 +36,11 @@ SourceFactory = Callable[[str, int], CADSource]
 
 def generated_source(category: str, seed: int) -> CADSource:
     """A procedurally generated source of ``category`` (the default ``SourceFactory``)."""
-    from scan2cad_jrd.synth.furniture import random_shape
-
     return random_shape(category, int(seed))
 
 
 def generator_categories() -> Tuple[str, ...]:
     """The categories the procedural furniture generator makes."""
-    from scan2cad_jrd.synth.furniture import CATEGORIES
-
     return tuple(CATEGORIES)
 
 
@@ -220,8 +219,6 @@ def to_jsonable(obj):
 
 def box_mesh(center: Sequence[float], size: Sequence[float]) -> Tuple[np.ndarray, np.ndarray]:
     """Closed axis-aligned box with outward-facing triangles: ``(vertices (8, 3), faces (12, 3))``."""
-    import trimesh
-
     m = trimesh.creation.box(extents=np.asarray(size, float))
     return m.vertices + np.asarray(center, float), np.asarray(m.faces, np.int64)
 
@@ -294,8 +291,6 @@ def _place(rng, cfg: SceneConfig, half_room, walls, centre_off, half, placed: Li
 def _top_support(source: CADSource):
     """The highest part's top: ``(hull (K, 3) half-plane equations of its object-frame XY convex hull,
     lo (2,), hi (2,) its XY box, height of its top)``; ``a . xy + b <= 0`` inside the hull."""
-    from scipy.spatial import ConvexHull
-
     tops = source.box_centers[:, 2] + source.box_half_extents[:, 2]
     p = int(np.argmax(tops))
     xy = source.parts[p].vertices[:, :2]
@@ -303,8 +298,6 @@ def _top_support(source: CADSource):
 
 
 def _clutter_for(rng, cfg: SceneConfig, obj: SceneObject, first_id: int) -> List[ClutterItem]:
-    import trimesh
-
     hull, lo, hi, top = _top_support(obj.source)
     m = obj.world_from_object
     s = obj.scale

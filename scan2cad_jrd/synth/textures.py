@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
+from PIL import Image
 
 from scan2cad_jrd.errors import PathLike
 from scan2cad_jrd.io.atomic import write_bytes_atomic, write_json_atomic
@@ -259,8 +260,6 @@ class PhotoSet(NamedTuple):
 
 def encode_image(image: np.ndarray, fmt: str = "jpg", quality: int = 95) -> bytes:
     """Encode an (H, W, 3) uint8 RGB image as JPG or PNG bytes."""
-    from PIL import Image
-
     arr = as_array("image", image, np.uint8, (None, None, 3))
     buf = _io.BytesIO()
     f = fmt.lower()

@@ -24,6 +24,7 @@ from typing import Callable, List, Optional
 
 import numpy as np
 import torch
+from rich.progress import Progress
 
 from scan2cad_jrd.geometry.chamfer import chamfer_distance
 from scan2cad_jrd.geometry.deform import take_sources
@@ -33,6 +34,7 @@ from scan2cad_jrd.io.atomic import write_json_atomic, write_text_atomic
 from scan2cad_jrd.models.inference import SourceIndex, deform, retrieve, subsample_fixed
 from scan2cad_jrd.models.joint_model import JointModel
 from scan2cad_jrd.training.losses import deformation_loss, embedding_loss, retrieval_probabilities
+from scan2cad_jrd.training.pretrain import resolve_device
 from scan2cad_jrd.training.soft_retrieval import DistanceCache, sample_candidates
 from scan2cad_jrd.training.targets import TargetSet
 
@@ -132,7 +134,6 @@ class JointTrainer:
             raise ValueError("joint training needs at least one training target")
         if config.k > len(index):
             raise ValueError(f"k={config.k} exceeds the number of sources ({len(index)})")
-        from scan2cad_jrd.training.pretrain import resolve_device
 
         self.device = resolve_device(config.device)
         model.to(self.device)
@@ -222,8 +223,6 @@ def train_joint(model: JointModel, index: SourceIndex, train: TargetSet, val: Op
     best, best_step, best_state = float("inf"), -1, None
     bar = None
     if progress:
-        from rich.progress import Progress
-
         bar = Progress(transient=True)
         bar.start()
         task = bar.add_task("joint training", total=config.steps)

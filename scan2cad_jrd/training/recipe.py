@@ -11,6 +11,7 @@ Steps (each logged, each written under ``out_dir`` with fixed names):
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import time
@@ -20,14 +21,18 @@ from typing import Any, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
+from safetensors.torch import load_file, save_file
 
 from scan2cad_jrd.config.loader import load_config
+from scan2cad_jrd.database.default import default_database
+from scan2cad_jrd.database.store import SourceDatabase
 from scan2cad_jrd.errors import PathLike
 from scan2cad_jrd.io.atomic import atomic_path, write_json_atomic
 from scan2cad_jrd.models.deformation import DeformationConfig, DeformationNetwork, n_parts_of
 from scan2cad_jrd.models.inference import SourceIndex, subsample_geometry
 from scan2cad_jrd.models.joint_model import JointModel, RetrievalConfig, save_joint_model
 from scan2cad_jrd.presets import TRAINING, resolve_preset
+from scan2cad_jrd.synth.furniture import generate_many
 from scan2cad_jrd.training.joint import JointConfig, train_joint
 from scan2cad_jrd.training.pretrain import PretrainConfig, pretrain_deformation
 from scan2cad_jrd.training.targets import TargetConfig, TargetSet, make_targets
@@ -103,9 +108,6 @@ def load_recipe(preset: PathLike, overrides: Optional[Mapping[str, Any]] = None)
 
 def open_database(data: DataConfig, cache_dir=None):
     """The source database of a recipe."""
-    from scan2cad_jrd.database.default import default_database
-    from scan2cad_jrd.database.store import SourceDatabase
-
     if data.database:
         return SourceDatabase.open(data.database)
     return default_database(cache_dir, n_per_category=data.n_per_category, seed=data.database_seed,
@@ -123,16 +125,12 @@ def source_subset(db, max_sources: int) -> np.ndarray:
 
 def split_shapes(data: DataConfig, split: str):
     """Generator shapes of a split (seeds disjoint from the database and the other splits)."""
-    from scan2cad_jrd.synth.furniture import generate_many
-
     n = {"train": data.n_train, "val": data.n_val, "test": data.n_test}[split]
     return generate_many(list(data.categories), n, SPLIT_SEEDS[split] + data.database_seed)
 
 
 def load_or_make_targets(data: DataConfig, split: str, folder: Path, targets: Optional[TargetConfig] = None) -> TargetSet:
     """Targets of ``split``, cached in ``folder/targets_<split>_<hash>.npz``."""
-    import hashlib
-
     tcfg = targets or data.targets
     key = json.dumps({"data": asdict(data), "targets": asdict(tcfg), "split": split}, sort_keys=True, default=str)
     path = folder / f"targets_{split}_{hashlib.sha256(key.encode()).hexdigest()[:10]}.npz"
@@ -186,8 +184,6 @@ def run_recipe(recipe: RecipeConfig, out_dir, cache_dir=None, init_deformation: 
     model = new_model(recipe, geoms, db.checksum)
     t = time.perf_counter()
     if init_deformation is not None:
-        from safetensors.torch import load_file
-
         model.deformation.load_state_dict(load_file(str(init_deformation)))
     elif recipe.pretrain.steps > 0:
         complete = np.ascontiguousarray(train.complete)
@@ -195,7 +191,6 @@ def run_recipe(recipe: RecipeConfig, out_dir, cache_dir=None, init_deformation: 
         train_geoms = [subsample_geometry(g, n) for g in geoms] if n > 0 else geoms
         pretrain_deformation(model.deformation, train_geoms, complete, recipe.pretrain, out / "pretrain")
     secs["pretrain"] = time.perf_counter() - t
-    from safetensors.torch import save_file
 
     with atomic_path(out / "deformation_df.safetensors") as tmp:
         save_file({k: v.detach().cpu().contiguous() for k, v in model.deformation.state_dict().items()}, str(tmp))

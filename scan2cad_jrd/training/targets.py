@@ -21,6 +21,8 @@ from scan2cad_jrd.geometry.resample import resample
 from scan2cad_jrd.geometry.surface import sample_surface
 from scan2cad_jrd.geometry.transforms import rotation_z
 from scan2cad_jrd.structures.cad_source import CADSource
+from scan2cad_jrd.synth.scanner import ScannerConfig
+from scan2cad_jrd.synth.scenes import scan_object
 
 logger = logging.getLogger(__name__)
 
@@ -94,9 +96,6 @@ def _jitter_matrix(rng: np.random.Generator, config: TargetConfig) -> np.ndarray
 
 
 def _partial_scan_points(source: CADSource, rng: np.random.Generator, config: TargetConfig) -> np.ndarray:
-    from scan2cad_jrd.synth.scanner import ScannerConfig
-    from scan2cad_jrd.synth.scenes import scan_object
-
     scanner = ScannerConfig(width=config.scan_width, height=config.scan_height, n_threads=1)
     n_views = int(rng.integers(config.views[0], config.views[1] + 1))
     scan = scan_object(source, n_views=n_views, config=scanner, seed=rng, floor=True)

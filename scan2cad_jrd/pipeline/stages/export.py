@@ -25,6 +25,8 @@ from typing import Any, Callable, ClassVar, Dict, Optional, Tuple
 import numpy as np
 
 from scan2cad_jrd.errors import StageError
+from scan2cad_jrd.export.meshes import export_object_meshes, write_scene
+from scan2cad_jrd.export.results import FitConfig, fit_figures, item_result, object_record
 from scan2cad_jrd.frontend.units import UNIT_TO_METRES
 from scan2cad_jrd.io.atomic import write_json_atomic
 from scan2cad_jrd.pipeline.artifacts import read_results
@@ -97,10 +99,6 @@ class ExportStage(Stage):
     database_loader: ClassVar[Optional[Callable[[Optional[Path]], object]]] = None
 
     def run(self, inputs: StageInputs, config: ExportConfig, workspace) -> StageResult:
-        # heavy imports (torch, trimesh, pymeshlab) at run time keep default_registry() light
-        from scan2cad_jrd.export.meshes import export_object_meshes, write_scene
-        from scan2cad_jrd.export.results import FitConfig, fit_figures, item_result, object_record
-
         fit_config = FitConfig(n_samples=config.fit_samples, thresholds=config.fscore_thresholds, seed=config.seed)
         from_stage, results_path = inputs.latest("results")
         entries = read_results(results_path)

@@ -22,6 +22,7 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 
 from scan2cad_jrd.errors import InputError, StageError
+from scan2cad_jrd.frontend.segment import instances_from_attribute
 from scan2cad_jrd.pipeline.artifacts import ObjectEntry, read_cloud, read_objects, write_cloud, write_objects
 from scan2cad_jrd.pipeline.stage import Stage, StageInputs, StageResult
 from scan2cad_jrd.structures import PointCloud
@@ -96,8 +97,6 @@ class InstancesStage(Stage):
                 raise _no_object(self.name, item.name, warnings)
             out = write_objects(workspace.dir / OBJECTS_FILE, kept)
         else:
-            from scan2cad_jrd.frontend.segment import instances_from_attribute
-
             _, cloud_path = inputs.latest("cloud")
             cloud = read_cloud(cloud_path)
             if config.attribute not in cloud.attributes:

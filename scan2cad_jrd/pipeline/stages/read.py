@@ -17,6 +17,7 @@ from typing import Dict, Literal
 import numpy as np
 
 from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.io.points import read_scan
 from scan2cad_jrd.pipeline.artifacts import ObjectEntry, write_cloud, write_objects
 from scan2cad_jrd.pipeline.items import OBJECTS_MANIFEST
 from scan2cad_jrd.pipeline.stage import Stage, StageInputs, StageResult
@@ -43,8 +44,6 @@ class ReadConfig:
 
 
 def _read(path: Path, config: ReadConfig) -> PointCloud:
-    from scan2cad_jrd.io.points import read_scan
-
     return read_scan(path, sample_surface=config.sample_surface or None, seed=config.seed,
                      up_axis=config.up_axis, min_points=config.min_points, units_scale=config.units_scale)
 

@@ -13,7 +13,7 @@ import dataclasses
 import os
 
 from scan2cad_jrd.errors import StageError
-from scan2cad_jrd.photos.colmap import REPORT_NAME, ReconstructConfig
+from scan2cad_jrd.photos.colmap import REPORT_NAME, ReconstructConfig, reconstruct
 from scan2cad_jrd.pipeline.artifacts import write_cloud
 from scan2cad_jrd.pipeline.stage import Stage, StageInputs, StageResult
 
@@ -34,8 +34,6 @@ class ReconstructStage(Stage):
     kinds = frozenset({"photos"})
 
     def run(self, inputs: StageInputs, config: ReconstructConfig, workspace) -> StageResult:
-        from scan2cad_jrd.photos.colmap import reconstruct
-
         try:
             result = reconstruct(inputs.item.root, workspace.dir / "colmap", _worker_threads(config))
         except StageError as e:

@@ -12,6 +12,8 @@ from typing import Callable, ClassVar, Optional
 import numpy as np
 
 from scan2cad_jrd.errors import StageError
+from scan2cad_jrd.export.meshes import deform_source_parts
+from scan2cad_jrd.export.preview import PreviewConfig, write_preview
 from scan2cad_jrd.geometry.transforms import apply_transform
 from scan2cad_jrd.io.atomic import write_json_atomic
 from scan2cad_jrd.pipeline.artifacts import read_results
@@ -43,10 +45,6 @@ class ReportStage(Stage):
     database_loader: ClassVar[Optional[Callable[[Optional[Path]], object]]] = None
 
     def run(self, inputs: StageInputs, config: ReportConfig, workspace) -> StageResult:
-        # heavy imports (torch, open3d) at run time keep default_registry() light
-        from scan2cad_jrd.export.meshes import deform_source_parts
-        from scan2cad_jrd.export.preview import PreviewConfig, write_preview
-
         preview_config = PreviewConfig(panel_size=config.panel_size, max_points=config.max_points)
         _, results_path = inputs.latest("results")
         entries = read_results(results_path)

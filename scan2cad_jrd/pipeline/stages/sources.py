@@ -12,8 +12,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable, Optional
 
+from scan2cad_jrd.database.store import SourceDatabase
 from scan2cad_jrd.models.loading import LoadedModel, load_model, recorded_database
-from scan2cad_jrd.pipeline.resources import open_source_database
 from scan2cad_jrd.pipeline.stage import Resources
 
 
@@ -29,7 +29,7 @@ def run_database(resources: Resources, loader: Optional[Callable[[Optional[Path]
     if loader is not None:
         return resources.load("database", loader)
     if resources.path("database") is not None:
-        return resources.load("database", open_source_database)
+        return resources.load("database", SourceDatabase.open)
     return resources.load("database", recorded_database, from_resource="model")
 
 
