@@ -12,7 +12,6 @@ from typing import NamedTuple, Sequence
 import numpy as np
 import torch
 
-from scan2cad_jrd.geometry.chamfer import chamfer_distance
 from scan2cad_jrd.geometry.deform import take_sources
 from scan2cad_jrd.structures.source_batch import SourceBatch, SourceGeometry, collate_sources
 
@@ -140,25 +139,3 @@ def deform(model, index: SourceIndex, targets: torch.Tensor, source_ids: torch.T
         out_r.append(o.raw)
         out_d.append(o.deformed)
     return Deformed(torch.cat(out_p), torch.cat(out_r), torch.cat(out_d), source_ids)
-
-
-@torch.no_grad()
-def fit_all_candidates(model, index: SourceIndex, targets: torch.Tensor, reference: torch.Tensor,
-                       candidates: torch.Tensor, chunk: int = 128) -> torch.Tensor:
-    """Chamfer (T, K) between each target's reference cloud and each of its K candidates deformed
-    towards the target. candidates : (T, K) source indices."""
-    t, k = candidates.shape
-    targets = torch.from_numpy(_numpy(targets)).to(index.device)
-    reference = torch.from_numpy(_numpy(reference)).to(index.device)
-    candidates = torch.as_tensor(candidates, device=index.device)
-    code = torch.cat([model.deformation.encode_target(targets[i:i + chunk]) for i in range(0, t, chunk)])
-    flat = candidates.reshape(-1)
-    code_rep = code.repeat_interleave(k, 0)
-    ref_rep = reference.repeat_interleave(k, 0)
-    fits = []
-    for i in range(0, len(flat), chunk):
-        ids = flat[i:i + chunk]
-        sub = take_sources(index.batch, ids)
-        o = model.deformation.decode(code_rep[i:i + chunk], ids, sub)
-        fits.append(chamfer_distance(o.deformed, ref_rep[i:i + chunk]))
-    return torch.cat(fits).view(t, k)

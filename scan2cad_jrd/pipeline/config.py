@@ -150,7 +150,7 @@ def load_pipeline(spec: PathLike, registry: StageRegistry) -> Pipeline:
     """Read a pipeline file (or built-in pipeline name) and resolve it against ``registry``.
 
     Raises InputError naming the file for TOML syntax errors, unknown keys, wrong types and stages
-    that this build does not provide ("stage X is not available in this build").
+    the registry does not hold ("unknown stage 'X' (available: ...)").
     """
     path = resolve_pipeline_path(spec)
     return pipeline_from_mapping(read_toml(path, "pipeline file"), path, registry)

@@ -269,7 +269,7 @@ def test_fitter_gives_what_the_stages_give_on_a_partial_scan(tiny, tmp_path):
         folder.mkdir(parents=True)
         np.save(folder / f"{cat}.npy", pts)
         raw[folder.name] = pts
-    settings = {"retrieve_deform": {"k": 3}, "pose": {"k": 3, "n_hypotheses": 8},
+    settings = {"retrieve_deform": {"k": 3}, "pose": {"k": 3, "yaw": {"n_hypotheses": 8}},
                 "refine": {"enabled": True, "steps": 30, "n_points": 512, "seed": 3}}
     pipe = write_pipeline(tmp_path / "p.toml", STAGES, settings, accepts=("objects",))
     res = run_batch([inputs], tmp_path / "out", pipeline=pipe, executor=SerialExecutor(),

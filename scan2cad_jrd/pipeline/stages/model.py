@@ -21,8 +21,7 @@ loaded model.
 """
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
@@ -126,23 +125,24 @@ class RetrieveDeformStage(_ModelResources, Stage):
 
 
 @dataclass(frozen=True)
-class PoseConfig(YawConfig):
-    """:class:`~scan2cad_jrd.frontend.yaw.YawConfig` (hypotheses, tie tolerances, ``max_points``
-    scored per hypothesis, ``seed``) plus ``k``, ``n_points`` and ``use_category_hints`` of the final
-    retrieval in the chosen pose (as in ``retrieve_deform``)."""
+class PoseConfig:
+    """yaw : the yaw search (:class:`~scan2cad_jrd.frontend.yaw.YawConfig`: hypotheses, tie
+    tolerances, ``max_points`` scored per hypothesis, its subsampling seed; a ``[stages.pose.yaw]``
+    table in a pipeline file); k, n_points, seed, use_category_hints : the final retrieval in the
+    chosen pose (as in ``retrieve_deform``)."""
 
     k: int = 5
     n_points: int = 1024
+    seed: int = 0
     use_category_hints: bool = True
+    yaw: YawConfig = field(default_factory=YawConfig)
 
     def __post_init__(self) -> None:
-        super().__post_init__()
         self.fitting_config()  # validates
 
     def fitting_config(self) -> FittingConfig:
-        yaw = YawConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(YawConfig)})
         return FittingConfig(k=self.k, n_points=self.n_points, seed=self.seed,
-                             use_category_hints=self.use_category_hints, yaw=yaw)
+                             use_category_hints=self.use_category_hints, yaw=self.yaw)
 
 
 class PoseStage(_ModelResources, Stage):
@@ -179,12 +179,8 @@ def _category_hints(inputs: StageInputs) -> Dict[int, Optional[str]]:
 
 @dataclass(frozen=True)
 class RefineConfig:
-    """enabled : run the direct optimisation (false, the default: pass the results through). One-sided
-    DO pulls the boxes onto the seen points only; against the complete truth of generated scans it
-    was mixed — it improved 8 of 21 objects with an early checkpoint of the bundled model's training
-    and 16 of 25 with a later one, but made wrongly segmented or retrieved objects worse and raised
-    the mean chamfer both times — so the network's output is the default;
-    steps, lr, alpha, symmetry_weight, tolerance, patience : see
+    """enabled : run the direct optimisation (false, the default: pass the network's output through;
+    why is in BENCHMARKS.md, "Configuration history"); steps, lr, alpha, symmetry_weight, tolerance, patience : see
     :class:`~scan2cad_jrd.geometry.direct_optimization.DOConfig` (one-sided chamfer);
     n_points, seed : the object points fitted (seeded resample)."""
 
