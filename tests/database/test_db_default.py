@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from scan2cad_jrd.database import build as build_mod
+from scan2cad_jrd.database import default as default_mod
 from scan2cad_jrd.database.default import default_database, default_database_path
 
 
@@ -21,7 +21,7 @@ def test_default_database_is_cached_and_deterministic(cache_dir, tmp_path, monke
     def no_build(*a, **k):
         raise AssertionError("the cached database should have been reused")
 
-    monkeypatch.setattr(build_mod, "build_from_inputs", no_build)
+    monkeypatch.setattr(default_mod, "build_from_inputs", no_build)  # the name default_database calls
     assert default_database(n_per_category=2, seed=0).checksum == db.checksum
     monkeypatch.undo()
     # a damaged cache file is rebuilt

@@ -136,12 +136,10 @@ def test_unexpected_error_is_one_line_and_its_traceback_goes_to_run_log(tmp_path
 
 
 def test_unexpected_os_error_names_the_path_and_the_operation(tmp_path, capsys, test_stages, monkeypatch):
-    from scan2cad_jrd.export import report
-
     def full(out, statuses):
         raise OSError(28, "No space left on device", str(out / "index.html"))
 
-    monkeypatch.setattr(report, "write_index", full)
+    monkeypatch.setattr(runner, "write_index", full)  # the name the runner calls
     out = tmp_path / "out"
     assert main(_args(tmp_path, out)) == 2
     line = _one_line_error(capsys)
