@@ -2,9 +2,11 @@
 from __future__ import annotations
 
 import contextlib
+import json
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import torch
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -13,6 +15,11 @@ from scan2cad_jrd.database.store import SourceDatabase
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.models.default import default_model_path
 from scan2cad_jrd.training.adapt import AdaptConfig, AdaptProgress, adapt_model
+
+from scan2cad_jrd.database.build import build_database
+from scan2cad_jrd.database.ingest import IngestConfig
+from scan2cad_jrd.database.report import report_path, summarize
+from scan2cad_jrd.viz.contact_sheet import contact_sheet
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -37,11 +44,6 @@ def build(
 
     Example: scan2cad db build ../shared/data/cad/polyhaven -o polyhaven.h5
     """
-    from scan2cad_jrd.database.build import build_database
-    from scan2cad_jrd.database.ingest import IngestConfig
-    from scan2cad_jrd.database.report import report_path
-    from scan2cad_jrd.errors import InputError
-
     try:
         config = IngestConfig(up_axis=up, max_parts=max_parts, category=category, units_scale=units_scale,
                               split=split, partnet_depth=partnet_depth, seed=seed)
@@ -63,11 +65,6 @@ def info(
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
     """Counts, part-count histogram, categories, contacts and symmetric fraction."""
-    import json
-
-    from scan2cad_jrd.database.report import summarize
-    from scan2cad_jrd.database.store import SourceDatabase
-
     s = summarize(SourceDatabase.open(database))
     if as_json:
         typer.echo(json.dumps(s, indent=2, sort_keys=True))
@@ -92,12 +89,6 @@ def preview(
     n: int = typer.Option(16, "--n", help="How many sources (evenly spread over the database)."),
 ) -> None:
     """A contact sheet of sources, one colour per part."""
-    import numpy as np
-
-    from scan2cad_jrd.database.store import SourceDatabase
-    from scan2cad_jrd.errors import InputError
-    from scan2cad_jrd.synth.preview import contact_sheet
-
     if n < 1:
         raise InputError(f"--n must be >= 1, got {n}")
     db = SourceDatabase.open(database)

@@ -8,6 +8,8 @@ from typing import Optional
 import typer
 
 from scan2cad_jrd.errors import InputError
+from scan2cad_jrd.export.alignment_accuracy import AlignmentConfig, evaluate_alignment_files, format_report
+from scan2cad_jrd.io.atomic import write_json_atomic
 
 
 def eval_alignment(
@@ -25,8 +27,6 @@ def eval_alignment(
 
     Example: scan2cad eval-alignment out/room_000/scan2cad.json rooms/room_000.scan2cad.json
     """
-    from scan2cad_jrd.export.alignment_accuracy import AlignmentConfig, evaluate_alignment_files, format_report
-    from scan2cad_jrd.io.atomic import write_json_atomic
 
     try:
         config = AlignmentConfig(translation_m=translation, rotation_deg=rotation, scale_percent=scale,

@@ -2,7 +2,7 @@
 
 Layouts (``fmt``):
 
-* ``procedural`` — the furniture generator (:mod:`scan2cad_jrd.synth.furniture`).
+* ``procedural`` — the furniture generator (:mod:`.procedural`).
 * ``scenes`` — a folder of multi-part files (GLB/GLTF nodes, OBJ objects/groups); each file is a
   model, each node a part.
 * ``meshes`` — a folder per model holding one mesh file per part (the part is named after the file).
@@ -25,6 +25,7 @@ used (``up_axis``) and how it was chosen (``up_axis_from``).
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import re
 from dataclasses import dataclass, field
@@ -33,6 +34,8 @@ from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
+from scan2cad_jrd.database.partnet import read_partnet_model
+from scan2cad_jrd.database.procedural import procedural_sources
 from scan2cad_jrd.database.segment import SegmentConfig
 from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.io.meshes import merge_parts, read_mesh_parts, up_rotation
@@ -327,8 +330,6 @@ def mesh_folder_inputs(root: Path, config: IngestConfig) -> List[ModelInput]:
 
 def partnet_inputs(root: Path, config: IngestConfig) -> List[ModelInput]:
     """Every folder under ``root`` with a ``result.json`` is a PartNet model."""
-    from scan2cad_jrd.database.partnet import read_partnet_model
-
     out = []
     used: Dict[str, int] = {}
     for rj in sorted(root.rglob("result.json")):
@@ -345,8 +346,6 @@ def partnet_inputs(root: Path, config: IngestConfig) -> List[ModelInput]:
 
 def _partnet_category(model_dir: Path, config: IngestConfig, root: Path) -> str:
     """PartNet names the category in ``meta.json`` (``model_cat``); else the folder words."""
-    import json
-
     if config.category:
         return config.category
     meta = model_dir / "meta.json"
@@ -380,12 +379,9 @@ def shapenet_inputs(root: Path, config: IngestConfig) -> List[ModelInput]:
 def procedural_inputs(
     categories: Optional[Sequence[str]] = None, n_per_category: int = 100, seed: int = 0
 ) -> List[ModelInput]:
-    """Generated models: ``n_per_category`` of each category from
-    :func:`scan2cad_jrd.synth.furniture.generate_many` (deterministic in ``seed``)."""
-    from scan2cad_jrd.synth import furniture
-
-    cats = list(categories) if categories else list(furniture.CATEGORIES)
-    sources: List[CADSource] = list(furniture.generate_many(cats, n_per_category, seed))
+    """Generated models: ``n_per_category`` of each category (:func:`.procedural.procedural_sources`,
+    deterministic in ``seed``)."""
+    sources = procedural_sources(categories, n_per_category, seed)
     return [source_input(s, {"format": "procedural", "generator_seed": seed}) for s in sources]
 
 

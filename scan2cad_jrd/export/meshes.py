@@ -25,7 +25,7 @@ from typing import List, Optional, Sequence, Tuple
 import numpy as np
 import trimesh
 
-from scan2cad_jrd.errors import DependencyError
+from scan2cad_jrd import deps
 from scan2cad_jrd.export.gltf import node_name, write_object_glb, write_scene_objects_glb
 from scan2cad_jrd.geometry.deform import deform_points
 from scan2cad_jrd.geometry.transforms import apply_transform
@@ -103,14 +103,6 @@ class CleanMesh:
     vertex_part: np.ndarray
 
 
-def _pymeshlab():
-    try:
-        import pymeshlab
-    except ImportError as e:
-        raise DependencyError("pymeshlab", "pip install pymeshlab") from e
-    return pymeshlab
-
-
 def _signed_volume(v: np.ndarray, f: np.ndarray) -> float:
     # Divergence theorem on the triangle fan from the origin: one line of numpy, no library needed.
     return float(np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])).sum() / 6.0)
@@ -122,7 +114,7 @@ def clean_part(vertices: np.ndarray, faces: np.ndarray, name: str = "mesh") -> T
 
     vertices (V, 3) float, faces (F, 3) int → ``(vertices (V', 3) float64, faces (F', 3) int64)``.
     """
-    pymeshlab = _pymeshlab()
+    pymeshlab = deps.pymeshlab()
     v = as_array(f"{name} vertices", vertices, np.float64, (None, 3))
     f = as_array(f"{name} faces", faces, np.int32, (None, 3))
     if len(f) == 0:
@@ -147,7 +139,7 @@ def clean_part(vertices: np.ndarray, faces: np.ndarray, name: str = "mesh") -> T
 
 def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     """Area-weighted vertex normals (V, 3) via pymeshlab's ``compute_normal_per_vertex``."""
-    pymeshlab = _pymeshlab()
+    pymeshlab = deps.pymeshlab()
     if len(f) == 0:
         return np.zeros_like(v)
     ms = pymeshlab.MeshSet()
