@@ -5,7 +5,8 @@ Each stage has a frozen config and a result dataclass and can be used alone; :fu
 chains them.
 """
 from scan2cad_jrd.frontend.denoise import DenoiseConfig, DenoiseResult, denoise, voxel_representatives
-from scan2cad_jrd.frontend.margins import MarginConfig, MarginGrid
+from scan2cad_jrd.frontend.floor import FloorConfig, FloorSurface
+from scan2cad_jrd.frontend.margins import MarginConfig
 from scan2cad_jrd.frontend.objects import CanonicalObject, canonicalize, recanonicalize, uncanonicalize
 from scan2cad_jrd.frontend.planes import PlaneSearchConfig, Surface, extract_planes, ransac_plane
 from scan2cad_jrd.frontend.process import FrontendConfig, FrontendResult, process_scan
@@ -23,7 +24,7 @@ from scan2cad_jrd.frontend.yaw import TemplateChamferScorer, YawConfig, YawResul
 
 __all__ = [
     "DenoiseConfig", "DenoiseResult", "denoise", "voxel_representatives",
-    "MarginConfig", "MarginGrid",
+    "FloorConfig", "FloorSurface", "MarginConfig",
     "CanonicalObject", "canonicalize", "recanonicalize", "uncanonicalize",
     "PlaneSearchConfig", "Surface", "extract_planes", "ransac_plane",
     "FrontendConfig", "FrontendResult", "process_scan",

@@ -1,15 +1,17 @@
 """Removal bands that follow the measured noise of a surface.
 
 Depth noise grows with range (a Kinect-like sensor: about 2 mm at 1 m, 3 cm at 5 m), so one fixed
-band either leaves far floor behind as clutter or eats the bottoms of near objects. The floor band is
-set per cell of the gravity-frame XY plane from the robust spread of the heights there; a wall's from
-its residuals.
+band either leaves far floor behind as clutter or eats the bottoms of near objects. A wall's band is
+set from its residuals; the floor's (with ``robust_floor`` off) per cell of the gravity-frame XY
+plane from the robust spread of the heights there.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+
+from scan2cad_jrd.frontend.floor import FloorSurface
 
 
 @dataclass(frozen=True)
@@ -23,46 +25,26 @@ class MarginConfig:
     cell: float = 0.5
 
 
-@dataclass(frozen=True)
-class MarginGrid:
-    """A removal band per cell of the gravity-frame XY plane.
-
-    origin : (2,) float64 XY of the corner of cell (0, 0); cell : cell edge (m);
-    values : (H, W) float64 band per cell (row = X index, column = Y index); default : band outside.
-    """
-
-    origin: np.ndarray
-    cell: float
-    values: np.ndarray
-    default: float
-
-    def lookup(self, xy: np.ndarray) -> np.ndarray:
-        """(N,) float64 band at gravity-frame points ``xy`` (N, 2)."""
-        ij = np.floor((xy - self.origin) / self.cell).astype(np.int64)
-        inside = np.all((ij >= 0) & (ij < self.values.shape), axis=1)
-        out = np.full(len(xy), self.default)
-        out[inside] = self.values[ij[inside, 0], ij[inside, 1]]
-        return out
-
-
 def robust_sigma(residuals: np.ndarray) -> float:
     """1.4826 x the median absolute residual (the residuals are about a known zero)."""
     return 1.4826 * float(np.median(np.abs(residuals))) if len(residuals) else 0.0
 
 
-def floor_margin_grid(points_g: np.ndarray, config: MarginConfig, min_points: int = 30) -> MarginGrid:
+def floor_margin_grid(points_g: np.ndarray, config: MarginConfig, min_points: int = 30) -> FloorSurface:
     """Per-cell floor removal band from the heights of ``points_g`` (N, 3, gravity frame, floor at 0).
 
     Candidates are the points within ``max_factor`` thresholds of the floor; each cell with
     ``min_points`` of them gets ``sigmas`` robust sigmas of their heights, clipped to
-    [threshold, max_factor x threshold]; other cells get the global value.
+    [threshold, max_factor x threshold]; other cells get the global value. The floor is flat (level
+    0): this is the band of ``SupportConfig(robust_floor=False)``; the robust floor measures its
+    band in :func:`~scan2cad_jrd.frontend.floor.floor_surface`.
     """
     thr = config.threshold
     hi = config.max_factor * thr
     cand = points_g[np.abs(points_g[:, 2]) <= hi]
     glob = float(np.clip(config.sigmas * robust_sigma(cand[:, 2]), thr, hi)) if len(cand) else thr
     if len(cand) == 0:
-        return MarginGrid(np.zeros(2), config.cell, np.full((1, 1), glob), glob)
+        return FloorSurface.flat(glob)
     origin = cand[:, :2].min(0)
     ij = np.floor((cand[:, :2] - origin) / config.cell).astype(np.int64)
     shape = tuple(ij.max(0) + 1)
@@ -77,7 +59,7 @@ def floor_margin_grid(points_g: np.ndarray, config: MarginConfig, min_points: in
     vals = np.full(shape[0] * shape[1], glob)
     ok = counts >= min_points
     vals[k_sorted[starts[ok]]] = np.clip(config.sigmas * 1.4826 * med[ok], thr, hi)
-    return MarginGrid(origin, config.cell, vals.reshape(shape), glob)
+    return FloorSurface(origin, config.cell, np.zeros(shape), vals.reshape(shape), glob)
 
 
 def band_from_residuals(residuals: np.ndarray, config: MarginConfig) -> float:

@@ -15,13 +15,14 @@ Planes are stored as ``(nx, ny, nz, d)`` with ``n . x = d`` in the *input* frame
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
 from scan2cad_jrd.errors import InputError
-from scan2cad_jrd.frontend.margins import MarginConfig, MarginGrid, band_from_residuals, floor_margin_grid
+from scan2cad_jrd.frontend.floor import FloorConfig, FloorSurface, fit_floor_plane, floor_mask, floor_surface
+from scan2cad_jrd.frontend.margins import MarginConfig, band_from_residuals, floor_margin_grid
 from scan2cad_jrd.frontend.planes import PlaneSearchConfig, Surface, angle_deg, extract_planes, fit_plane, \
     merge_layers, with_min_fraction
 from scan2cad_jrd.structures import PointCloud
@@ -75,9 +76,20 @@ class SupportConfig:
     table_max_extent : see ``scene``.
     align_walls : turn about Z so the largest wall is axis-aligned.
     adaptive_margin : remove floor and walls with a band that follows their measured noise (depth
-        noise grows with range): per floor cell of ``margin_cell`` and per wall, ``margin_sigmas``
-        robust standard deviations of the residuals, clipped to [1, ``max_margin_factor``] x the
-        threshold. Off: the band is the threshold everywhere.
+        noise grows with range). Walls: ``margin_sigmas`` robust standard deviations of the
+        residuals, clipped to [1, ``max_margin_factor``] x the threshold. Floor: its measured
+        thickness per cell of ``floor_cell`` (see ``robust_floor``), clipped the same way. Off: the
+        band is the threshold everywhere.
+    robust_floor : refine the RANSAC floor into a robust plane through per-cell floor levels, with a
+        warped height map and a thickness-adaptive band (:mod:`scan2cad_jrd.frontend.floor`). Off:
+        the RANSAC plane, flat, with ``margin_sigmas`` robust sigmas of the heights per cell of
+        ``margin_cell`` as band.
+    floor_cell : XY cell of the floor height map and band (m).
+    floor_tilt_prior_deg : a world-frame up hint ("+z", ...) within ``floor_prior_max_deg`` of the
+        plane-based up is a tilt prior of this standard deviation (camera frames have none).
+    floor_max_warp : how far the floor may depart from its plane (m).
+    keep_columns : never remove floor-band points whose column continues upward into an object
+        within ``column_radius`` (m) (legs, casters, pedestals); see :func:`~.floor.floor_mask`.
     wall_min_fraction : a wall needs at least this fraction of the scan's points.
     max_ransac_points : RANSAC runs on a random subset of at most this many points.
     seed : seed of the subsampling and of the RANSAC hypotheses.
@@ -111,6 +123,13 @@ class SupportConfig:
     margin_sigmas: float = 2.5
     max_margin_factor: float = 4.0
     margin_cell: float = 0.5
+    robust_floor: bool = True
+    floor_cell: float = 0.25
+    floor_tilt_prior_deg: float = 2.0
+    floor_prior_max_deg: float = 5.0
+    floor_max_warp: float = 0.06
+    keep_columns: bool = True
+    column_radius: float = 0.03
     wall_min_fraction: float = 0.005
     max_ransac_points: int = 30_000
     seed: int = 0
@@ -122,6 +141,14 @@ class SupportConfig:
             min_inlier_fraction=self.min_inlier_fraction, max_shoulder_ratio=self.max_shoulder_ratio,
             max_rejections=self.max_rejections, layer_merge_distance=self.layer_merge_distance,
             merge_tilt_deg=self.max_tilt_deg / 2, max_points=self.max_ransac_points, seed=self.seed)
+
+    def floor(self) -> FloorConfig:
+        """The floor settings of this config (bands in [threshold, ``max_margin_factor`` x threshold])."""
+        thr = self.distance_threshold
+        return FloorConfig(cell=self.floor_cell, tilt_prior_deg=self.floor_tilt_prior_deg,
+                           fit_tilt=not self.trust_file_up_axis, max_warp=self.floor_max_warp, min_band=thr,
+                           max_band=max(thr, self.max_margin_factor * thr), columns=self.keep_columns,
+                           column_radius=self.column_radius)
 
     def __post_init__(self) -> None:
         if not self.distance_threshold > 0:
@@ -138,6 +165,9 @@ class SupportConfig:
             raise InputError(f"scene must be 'auto', 'room' or 'tabletop', got {self.scene!r}")
         if self.max_ransac_points < 100:
             raise InputError(f"max_ransac_points must be >= 100, got {self.max_ransac_points}")
+        if not 0 < self.floor_prior_max_deg < 45:
+            raise InputError(f"floor_prior_max_deg must be in (0, 45), got {self.floor_prior_max_deg}")
+        self.floor()  # validates the floor settings
 
 
 @dataclass
@@ -153,9 +183,11 @@ class SupportResult:
     table_planes, table_indices : horizontal planes above the support (table tops in a room).
     ceiling_plane, ceiling_index : the ceiling (normal pointing down into the room) or None.
     planes : (P, 4) float64 every accepted planar surface (its best-supported layer).
-    floor_band : thickness above ``floor_plane`` that is still floor (quantised depth layers).
-    floor_margin : removal band above the floor per gravity-frame XY cell, or None (then the band
-        is ``floor_band`` + the threshold).
+    floor_band : thickness above ``floor_plane`` that is still floor (quantised depth layers of the
+        RANSAC plane; 0 with the robust floor, whose band is in ``floor_surface``).
+    floor_surface : the floor's height map and removal band over the gravity-frame XY plane, or
+        None (then the band is ``floor_band`` + the threshold above the flat plane).
+    floor_removal : the settings :func:`support_mask` removes the floor with (columns).
     wall_margins : per wall, its removal band.
     distance_threshold : the inlier band used.
     method : how up was found: "planes", "file_axis" or "hint" (no usable plane).
@@ -178,7 +210,8 @@ class SupportResult:
     method: str
     warnings: List[str] = field(default_factory=list)
     floor_band: float = 0.0
-    floor_margin: Optional[MarginGrid] = None
+    floor_surface: Optional[FloorSurface] = None
+    floor_removal: FloorConfig = field(default_factory=FloorConfig)
     wall_margins: List[float] = field(default_factory=list)
 
 
@@ -316,6 +349,31 @@ def _horizontal_family(surfaces: List[Surface], members: List[np.ndarray], hints
     return hints[0], []
 
 
+def _robust_floor(pts: np.ndarray, up: np.ndarray, floor_d: float, hint: np.ndarray, sensor_at_origin: bool,
+                  config: SupportConfig, name: str) -> Tuple[np.ndarray, float]:
+    """The RANSAC floor ``up . x = floor_d`` refined by :func:`~.floor.fit_floor_plane` (see
+    ``SupportConfig.robust_floor``); the initial plane when the refinement fails or turns too far."""
+    rot0 = rotation_between(up, [0.0, 0.0, 1.0])
+    g = pts @ rot0.T
+    g[:, 2] -= floor_d
+    prior = None
+    if not sensor_at_origin and (config.trust_file_up_axis or angle_deg(up, hint) <= config.floor_prior_max_deg):
+        p = rot0 @ (hint / np.linalg.norm(hint))
+        if p[2] > 0.5:
+            prior = (-float(p[0] / p[2]), -float(p[1] / p[2]))
+    plane = fit_floor_plane(g, config.floor(), prior)
+    if plane is None:
+        return up, floor_d
+    n_g = np.array([-plane.slope_x, -plane.slope_y, 1.0])
+    norm = float(np.linalg.norm(n_g))
+    new_up = rot0.T @ (n_g / norm)
+    if angle_deg(new_up, up) > config.max_tilt_deg:
+        logger.debug("%s: robust floor turned %.1f deg from the RANSAC plane: kept the plane", name,
+                     angle_deg(new_up, up))
+        return up, floor_d
+    return new_up, float((plane.offset + floor_d) / norm)
+
+
 def find_support(cloud: PointCloud, config: SupportConfig = SupportConfig()) -> SupportResult:
     """Find gravity, the support plane, walls, table tops and ceiling of ``cloud`` (see module doc).
 
@@ -374,6 +432,9 @@ def find_support(cloud: PointCloud, config: SupportConfig = SupportConfig()) -> 
             up, floor_d = -up, -floor_d
         method = "planes"
     floor_band = max(0.0, floor_srf.d_hi - floor_srf.d)
+    if config.robust_floor:
+        up, floor_d = _robust_floor(pts, up, floor_d, hint, sensor_at_origin, config, name)
+        floor_band = 0.0
     heights_g = pts @ up - floor_d
     floor_idx = np.flatnonzero((heights_g >= -thr) & (heights_g <= floor_band + thr))
     rot = rotation_between(up, [0.0, 0.0, 1.0])
@@ -445,13 +506,22 @@ def find_support(cloud: PointCloud, config: SupportConfig = SupportConfig()) -> 
     m = np.eye(4)
     m[:3, :3] = rot
     m[2, 3] = -floor_d
-    floor_margin = None
     wall_margins = [thr] * len(walls)
-    if config.adaptive_margin:
+    mcfg = MarginConfig(thr, config.margin_sigmas, config.max_margin_factor, config.margin_cell)
+    fcfg = config.floor()
+    pts_g = pts @ rot.T + m[:3, 3]
+    surface: Optional[FloorSurface] = None
+    if config.robust_floor:
+        surface = floor_surface(pts_g, fcfg, fixed_band=None if config.adaptive_margin else thr)
+    elif config.adaptive_margin:
         # Noise about the best layer; quantised layers above it widen the measured spread themselves.
-        mcfg = MarginConfig(thr, config.margin_sigmas, config.max_margin_factor, config.margin_cell)
-        floor_margin = floor_margin_grid(pts @ rot.T + m[:3, 3], mcfg)
+        surface = floor_margin_grid(pts_g, mcfg)
+    if config.adaptive_margin:
         wall_margins = [band_from_residuals(pts @ plane[:3] - plane[3], mcfg) for plane, _ in walls]
+    if surface is not None:
+        rel = pts_g[:, 2] - surface.level_at(pts_g[:, :2])
+        band = surface.band_at(pts_g[:, :2])
+        floor_idx = np.flatnonzero((rel >= -band) & (rel <= band))
     logger.debug("%s: up %s, %s at d=%.3f, %d walls, %d tables", name, np.round(up, 3), kind, floor_d,
                  len(walls), len(tables))
     return SupportResult(
@@ -471,7 +541,8 @@ def find_support(cloud: PointCloud, config: SupportConfig = SupportConfig()) -> 
         method=method,
         warnings=warnings,
         floor_band=floor_band,
-        floor_margin=floor_margin,
+        floor_surface=surface,
+        floor_removal=fcfg,
         wall_margins=wall_margins,
     )
 
@@ -479,16 +550,10 @@ def find_support(cloud: PointCloud, config: SupportConfig = SupportConfig()) -> 
 def support_mask(points: np.ndarray, result: SupportResult, margin: Optional[float] = None) -> np.ndarray:
     """(N,) bool: True for points of ``points`` (N, 3, input frame) on or behind the support plane,
     walls or ceiling: signed distance at most the removal band (``margin`` when given, else the
-    noise-adaptive bands of ``result``, else its detection threshold)."""
+    noise-adaptive bands of ``result``, else its detection threshold). Floor-band points whose column
+    continues upward into an object are kept (``result.floor_removal.columns``)."""
     thr = result.distance_threshold
     drop = np.zeros(len(points), bool)
-    if result.floor_plane is not None:
-        if margin is None and result.floor_margin is not None:
-            g = result.gravity_from_input
-            band = result.floor_margin.lookup(points @ g[:2, :3].T + g[:2, 3])
-        else:
-            band = result.floor_band + (thr if margin is None else margin)
-        drop |= points @ result.floor_plane[:3] - result.floor_plane[3] <= band
     wall_bands = result.wall_margins if (margin is None and len(result.wall_margins) == len(result.wall_planes)) \
         else [thr if margin is None else margin] * len(result.wall_planes)
     for plane, band in zip(result.wall_planes, wall_bands):
@@ -496,6 +561,14 @@ def support_mask(points: np.ndarray, result: SupportResult, margin: Optional[flo
     if result.ceiling_plane is not None:
         plane = result.ceiling_plane
         drop |= points @ plane[:3] - plane[3] <= (thr if margin is None else margin)
+    if result.floor_plane is not None:
+        g = result.gravity_from_input
+        surface = result.floor_surface
+        if surface is None:
+            surface = FloorSurface.flat(result.floor_band + (thr if margin is None else margin))
+        elif margin is not None:
+            surface = replace(surface, band=np.full(surface.band.shape, float(margin)), default_band=float(margin))
+        drop |= floor_mask(points @ g[:3, :3].T + g[:3, 3], surface, result.floor_removal, exclude=drop)
     return drop
 
 

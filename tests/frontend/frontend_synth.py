@@ -195,3 +195,111 @@ def make_tabletop(seed: int, density: float = 6000.0, noise: float = 0.002) -> P
     pts = np.concatenate(parts)
     pts += rng.normal(0, noise, pts.shape)
     return PointCloud(pts, attributes={"instance": np.concatenate(labels).astype(np.int64)})
+
+
+def sample_oriented_box(centre, size, yaw: float, density: float, rng: np.random.Generator,
+                        bottom: bool = False) -> np.ndarray:
+    """Points on the surface of a box of ``size`` (3,) centred at ``centre`` (3,), turned by ``yaw``
+    radians about +Z, ``density`` points per m²."""
+    half = np.asarray(size, np.float64) / 2
+    pts = sample_boxes([(-half, half)], density, rng, bottom=bottom)
+    c, s = np.cos(yaw), np.sin(yaw)
+    return pts @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T + np.asarray(centre, np.float64)
+
+
+def sample_cylinder(centre_xy, radius: float, z0: float, z1: float, density: float, rng: np.random.Generator,
+                    caps: Tuple[bool, bool] = (False, True)) -> np.ndarray:
+    """Points on a vertical cylinder (side, and the bottom / top discs when ``caps`` says so; a
+    scanner above never sees a bottom)."""
+    out = []
+    k = rng.poisson(2 * np.pi * radius * (z1 - z0) * density)
+    a = rng.uniform(0, 2 * np.pi, k)
+    out.append(np.c_[radius * np.cos(a), radius * np.sin(a), rng.uniform(z0, z1, k)])
+    for z, on in ((z0, caps[0]), (z1, caps[1])):
+        if on:
+            k = rng.poisson(np.pi * radius ** 2 * density)
+            r = radius * np.sqrt(rng.random(k))
+            a = rng.uniform(0, 2 * np.pi, k)
+            out.append(np.c_[r * np.cos(a), r * np.sin(a), np.full(k, z)])
+    return np.concatenate(out) + np.r_[np.asarray(centre_xy, np.float64), 0.0]
+
+
+def swivel_chair(x: float, y: float, density: float, rng: np.random.Generator) -> np.ndarray:
+    """An office chair: five casters (6 cm) under a five-arm star base (arms 6-10 cm high), a gas
+    lift, a seat at 45 cm and a back; its feet stand on z = 0. No undersides (never seen)."""
+    parts = []
+    for i in range(5):
+        a = 2 * np.pi * i / 5 + 0.3
+        d = np.array([np.cos(a), np.sin(a)])
+        parts.append(sample_oriented_box(np.r_[0.16 * d, 0.08], (0.30, 0.04, 0.04), a, density, rng))
+        parts.append(sample_cylinder(0.29 * d, 0.025, 0.0, 0.06, density, rng))
+    parts.append(sample_cylinder((0.0, 0.0), 0.03, 0.10, 0.45, density, rng, caps=(False, False)))
+    parts.append(sample_oriented_box((0.0, 0.0, 0.47), (0.48, 0.48, 0.05), 0.0, density, rng))
+    parts.append(sample_oriented_box((0.0, -0.22, 0.75), (0.44, 0.04, 0.5), 0.0, density, rng))
+    return np.concatenate(parts) + [x, y, 0.0]
+
+
+def pedestal_table(x: float, y: float, density: float, rng: np.random.Generator) -> np.ndarray:
+    """A round pedestal table: a 4 cm base disc (r 0.3 m), a column, a round top at 0.72 m."""
+    parts = [sample_cylinder((0.0, 0.0), 0.30, 0.0, 0.04, density, rng),
+             sample_cylinder((0.0, 0.0), 0.05, 0.04, 0.70, density, rng, caps=(False, False)),
+             sample_cylinder((0.0, 0.0), 0.45, 0.70, 0.73, density, rng)]
+    return np.concatenate(parts) + [x, y, 0.0]
+
+
+def waste_bin(x: float, y: float, density: float, rng: np.random.Generator) -> np.ndarray:
+    """An open cylinder (r 0.15 m, 35 cm tall) on the floor: outside, inside and its 2 cm thick
+    bottom seen from above."""
+    return np.concatenate([sample_cylinder((0.0, 0.0), 0.15, 0.0, 0.35, density, rng, caps=(False, False)),
+                           sample_cylinder((0.0, 0.0), 0.14, 0.02, 0.35, density, rng, caps=(True, False))]) \
+        + [x, y, 0.0]
+
+
+def reconstructed_floor_room(seed: int, thickness: float = 0.04, tilt_deg: float = 1.0, sag: float = 0.01,
+                             density: float = 2500.0, noise: float = 0.003):
+    """A 6 x 5 m room as a room-scale reconstruction shows it: a floor ``thickness`` thick (its points
+    spread uniformly through the slab around the true surface), tilted by ``tilt_deg`` about a
+    diagonal axis and sagging by ``sag`` in the middle; two walls; a swivel chair, a pedestal table,
+    a waste bin and a box cabinet standing on the true surface (their bottoms merge with the slab).
+
+    Returns ``(cloud, floor_height)``: the cloud (attribute ``instance``: -1 floor/walls, 0.. objects)
+    and ``floor_height(xy (N, 2)) -> (N,)`` the true floor surface.
+    """
+    rng = np.random.default_rng(seed)
+    size = np.array([6.0, 5.0])
+    t = np.tan(np.radians(tilt_deg)) / np.sqrt(2.0)
+
+    def floor_height(xy):
+        u = (xy - size / 2) / (size / 2)
+        return t * (xy[:, 0] + xy[:, 1]) + sag * (np.sum(u * u, axis=1) - 1.0)
+
+    n = int(size.prod() * density)
+    fxy = rng.random((n, 2)) * size
+    # the floor under solid bottoms is never seen: casters, the pedestal's base, the bin, the cabinet
+    hidden = np.zeros(n, bool)
+    for (cx, cy), r in [((3.5, 2.5), 0.30), ((4.8, 1.2), 0.15)] + [
+            ((1.5 + 0.29 * np.cos(2 * np.pi * i / 5 + 0.3), 1.5 + 0.29 * np.sin(2 * np.pi * i / 5 + 0.3)), 0.025)
+            for i in range(5)]:
+        hidden |= np.hypot(fxy[:, 0] - cx, fxy[:, 1] - cy) < r
+    hidden |= np.all((fxy > [1.2, 3.6]) & (fxy < [2.0, 4.1]), axis=1)
+    fxy = fxy[~hidden]
+    n = len(fxy)
+    floor = np.c_[fxy, floor_height(fxy) + rng.uniform(-thickness / 2, thickness / 2, n)]
+    parts, labels = [floor], [np.full(n, -1)]
+    for axis in (0, 1):
+        k = int(size[1 - axis] * 2.5 * density)
+        w = np.zeros((k, 3))
+        w[:, 1 - axis] = rng.random(k) * size[1 - axis]
+        w[:, 2] = rng.random(k) * 2.5
+        w[:, axis] = rng.normal(0, noise, k)
+        parts.append(w)
+        labels.append(np.full(k, -1))
+    objects = [swivel_chair(1.5, 1.5, density, rng), pedestal_table(3.5, 2.5, density, rng),
+               waste_bin(4.8, 1.2, density, rng),
+               sample_boxes([(np.array([1.2, 3.6, 0.0]), np.array([2.0, 4.1, 0.8]))], density, rng)]
+    for i, pts in enumerate(objects):
+        base = floor_height(np.median(pts[:, :2], axis=0, keepdims=True))[0]
+        parts.append(pts + rng.normal(0, noise, pts.shape) + [0.0, 0.0, base])
+        labels.append(np.full(len(pts), i))
+    cloud = PointCloud(np.concatenate(parts), attributes={"instance": np.concatenate(labels).astype(np.int64)})
+    return cloud, floor_height

@@ -58,7 +58,10 @@ def test_chain_with_yaw_scorer():
     res = process_scan(PointCloud(np.concatenate([floor, turned])), CFG, yaw_scorer=TemplateChamferScorer(template))
     assert len(res.objects) == 1 and len(res.yaws) == 1
     assert np.degrees(res.objects[0].yaw) == pytest.approx(90.0, abs=1.0)
-    np.testing.assert_allclose(res.objects[0].points_world(), turned[res.objects[0].instance_index - 40000], atol=1e-6)
+    cloud = np.concatenate([floor, turned])
+    np.testing.assert_allclose(res.objects[0].points_world(), cloud[res.objects[0].instance_index], atol=1e-6)
+    # the floor band keeps the feet of the legs, and at most a few floor points beside them
+    assert np.mean(res.objects[0].instance_index >= 40000) > 0.99
 
 
 # --- bad input ------------------------------------------------------------------------------------------

@@ -149,18 +149,26 @@ def test_noise_adaptive_removal_band():
     assert np.sum(adaptive.cloud.attributes["instance"] == 0) > 0.85 * len(box)
     # the band follows the noise: about the threshold near x = 0, several times wider far away
     g = res.gravity_from_input
-    near, far = res.floor_margin.lookup(
+    near, far = res.floor_surface.band_at(
         (g[:2, :3] @ np.array([[0.3, 2.0, 0.0], [5.7, 2.0, 0.0]]).T).T + g[:2, 3])
     assert near <= 0.03
     assert far >= 2.5 * near and far >= 0.06
+    # the same with the flat RANSAC floor and its per-cell robust-sigma band
+    old = find_support(cloud, SupportConfig(robust_floor=False))
+    near, far = old.floor_surface.band_at(
+        (g[:2, :3] @ np.array([[0.3, 2.0, 0.0], [5.7, 2.0, 0.0]]).T).T + g[:2, 3])
+    assert near <= 0.03 and far >= 2.5 * near
 
 
-def test_margin_grid_lookup():
-    from scan2cad_jrd.frontend.margins import MarginGrid
+def test_floor_surface_lookup():
+    from scan2cad_jrd.frontend.floor import FloorSurface
 
-    grid = MarginGrid(np.array([1.0, 2.0]), 0.5, np.array([[0.1, 0.2], [0.3, 0.4]]), 0.05)
-    out = grid.lookup(np.array([[1.1, 2.1], [1.6, 2.9], [1.2, 2.7], [0.0, 0.0], [2.01, 2.1]]))
-    np.testing.assert_allclose(out, [0.1, 0.4, 0.2, 0.05, 0.05])
+    grid = FloorSurface(np.array([1.0, 2.0]), 0.5, np.array([[0.0, 0.1], [0.2, 0.3]]),
+                        np.array([[0.1, 0.2], [0.3, 0.4]]), 0.05)
+    xy = np.array([[1.1, 2.1], [1.6, 2.9], [1.2, 2.7], [0.0, 0.0], [2.01, 2.1], [1.5, 2.5], [1.25, 2.5]])
+    np.testing.assert_allclose(grid.band_at(xy), [0.1, 0.4, 0.2, 0.05, 0.05, 0.4, 0.2])
+    # bilinear between cell centres (1.25, 2.25) .. (1.75, 2.75), clamped at the edge cells, 0 far out
+    np.testing.assert_allclose(grid.level_at(xy), [0.0, 0.24, 0.09, 0.0, 0.2, 0.15, 0.05], atol=1e-12)
 
 
 def test_band_from_residuals():
