@@ -66,7 +66,7 @@ class FloorConfig:
     warp_radius: int = 1
     raised_tolerance: float = 0.015
     band_percentile: float = 97.5
-    band_factor: float = 1.25
+    band_factor: float = 1.1
     min_band: float = 0.01
     max_band: float = 0.08
     columns: bool = True

@@ -5,7 +5,8 @@
   (N,) int64 array per integer attribute, ``units`` and ``source_file`` as 0-d strings.
 * ``"objects"`` — ``objects.json`` (:class:`ObjectEntry` list): per object its instance id, its
   points file (scan frame; path relative to the item folder) and, once canonicalised,
-  ``world_from_object`` (canonical object frame → scan frame).
+  ``world_from_object`` (canonical object frame → scan frame) and the support it stands on
+  (``support_kind``, ``support_z``, ``support_gap``: gravity frame of ``frame.json``).
 * ``"results"`` — ``results.json`` (:class:`ResultEntry` list): per object the instance, points
   file and the :class:`~scan2cad_jrd.structures.ObjectResult` (retrieved source, part parameters,
   pose, fit figures) — written by retrieve_deform, pose and refine; read by export and report.
@@ -93,20 +94,34 @@ class ObjectEntry:
     instance : instance id (unique in the item). points : item-relative path of its cloud NPZ
     (scan frame). world_from_object : (4, 4) float64 canonical → scan, or None before canonicalise.
     category : a category hint (pre-segmented inputs may give one), or None.
+    support_kind, support_z, support_gap : what the object stands on ("floor" or "table"), its
+    height and the object's bottom minus that height, in metres in the gravity frame of the
+    item's ``frame.json`` (``gravity_from_input``); None when unknown (no support stage ran). The
+    fitting stage can snap the fitted model's bottom onto ``support_z``
+    (:func:`scan2cad_jrd.frontend.object_support.snap_to_support`).
     """
 
     instance: int
     points: str
     world_from_object: Optional[np.ndarray] = None
     category: Optional[str] = None
+    support_kind: Optional[str] = None
+    support_z: Optional[float] = None
+    support_gap: Optional[float] = None
 
     def to_json(self) -> Dict[str, Any]:
         return {"instance": int(self.instance), "points": self.points, "category": self.category,
                 "world_from_object": None if self.world_from_object is None else
-                np.asarray(self.world_from_object, np.float64).tolist()}
+                np.asarray(self.world_from_object, np.float64).tolist(),
+                "support_kind": self.support_kind, "support_z": _opt_float(self.support_z),
+                "support_gap": _opt_float(self.support_gap)}
 
     def read_points(self, item_dir: Path) -> PointCloud:
         return read_cloud(_item_file(item_dir, self.points))
+
+
+def _opt_float(v: Optional[float]) -> Optional[float]:
+    return None if v is None or not np.isfinite(v) else round(float(v), 6)
 
 
 def write_objects(path: PathLike, entries: Sequence[ObjectEntry]) -> Path:
@@ -134,8 +149,11 @@ def read_objects(path: PathLike) -> List[ObjectEntry]:
     for i, d in enumerate(data.get("objects", [])):
         try:
             w = d.get("world_from_object")
+            z, gap = d.get("support_z"), d.get("support_gap")
             out.append(ObjectEntry(instance=int(d["instance"]), points=str(d["points"]), category=d.get("category"),
-                                   world_from_object=None if w is None else as_array("world_from_object", w, np.float64, (4, 4))))
+                                   world_from_object=None if w is None else as_array("world_from_object", w, np.float64, (4, 4)),
+                                   support_kind=d.get("support_kind"), support_z=None if z is None else float(z),
+                                   support_gap=None if gap is None else float(gap)))
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(f"objects[{i}] is malformed ({e})", path) from e
     return out

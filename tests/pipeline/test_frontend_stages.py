@@ -88,6 +88,9 @@ def test_room_objects_match_the_truth(batch):
         lo, hi = canon.min(0), canon.max(0)
         np.testing.assert_allclose((lo + hi) / 2, 0.0, atol=1e-9)
         assert np.linalg.norm(hi - lo) == pytest.approx(1.0, abs=1e-9)
+    # every piece of furniture stands on the floor (z = 0 here) and kept its feet: its bottom is at it
+    for e in entries:
+        assert e.support_kind == "floor" and abs(e.support_z) < 0.01 and -0.01 < e.support_gap < 0.02, e
     summary = {s.name: s.summary for s in st["room"].stages}
     assert summary["denoise"]["counts"]["input"] == len(room.cloud)
     assert summary["segment"]["n_objects"] == len(entries) and summary["support"]["support_kind"] == "floor"
@@ -123,6 +126,7 @@ def test_tilted_scan_gets_gravity_back(batch):
         assert np.degrees(np.arccos(np.clip(z_world @ up_in_input / np.linalg.norm(z_world), -1, 1))) < 1.0
     visible = sum(t.n_scan_points >= 200 for t in room.truth)
     assert len(entries) == visible
+    assert all(e.support_kind == "floor" and abs(e.support_z) < 0.01 and abs(e.support_gap) < 0.02 for e in entries)
 
 
 def test_floor_only_scan_fails_alone(batch):
@@ -164,6 +168,7 @@ def test_presegmented_inputs(tmp_path):
     assert st["kitchen_objects"].ok and st["labelled"].ok
     item_dir, entries = _objects(tmp_path / "out", "kitchen_objects", "03_canonicalise")
     assert [(e.instance, e.category) for e in entries] == [(0, "cabinet"), (1, None)]  # the 5-point speck dropped
+    assert all(e.support_kind is None and e.support_z is None for e in entries)  # no support stage ran
     inst = next(s.summary for s in st["kitchen_objects"].stages if s.name == "instances")
     assert inst["n_objects"] == 2 and any("dropped" in w for w in inst["warnings"])
     box = read_cloud(item_dir / entries[0].points).points

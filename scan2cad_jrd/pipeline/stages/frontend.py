@@ -11,10 +11,12 @@ travels in a ``frame`` artifact (``frame.json``, the latest one wins):
 Outputs (fixed names in each stage folder):
 
 * denoise: ``cloud.npz`` (kept points), ``frame.json``;
-* support: ``cloud.npz`` (floor, walls and ceiling removed), ``frame.json`` (planes too);
+* support: ``cloud.npz`` (floor, walls and ceiling removed), ``frame.json`` (planes too, and the
+  support surfaces: the floor's height map and the table tops, gravity frame);
 * segment: ``objects/<NN>.npz`` per instance and ``objects.json``;
 * canonicalise: ``objects.json`` with each object's ``world_from_object`` (canonical → input frame,
-  yaw 0: the pose stage turns it).
+  yaw 0: the pose stage turns it) and the surface it stands on (``support_kind``, ``support_z``,
+  ``support_gap``, gravity frame; :mod:`scan2cad_jrd.frontend.object_support`).
 
 Nothing left to work on (all points removed, no instance found, every object too small) is a
 StageError ("no object found"), so the item fails alone.
@@ -30,6 +32,7 @@ import numpy as np
 
 from scan2cad_jrd.errors import InputError, PathLike, StageError
 from scan2cad_jrd.frontend.denoise import DenoiseConfig
+from scan2cad_jrd.frontend.object_support import SupportSurfaces, object_support, support_surfaces
 from scan2cad_jrd.frontend.segment import SegmentConfig
 from scan2cad_jrd.frontend.support import SupportConfig
 from scan2cad_jrd.io.atomic import write_json_atomic
@@ -82,6 +85,17 @@ def read_frame(path: PathLike) -> ScanFrame:
                          None if g is None else as_array("gravity_from_input", g, np.float64, (4, 4)))
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
         raise InputError(f"not a scan frame file ({e})", path) from e
+
+
+def read_support_surfaces(path: PathLike) -> Optional[SupportSurfaces]:
+    """The support surfaces stored in a ``frame.json`` by the support stage, or None when it has
+    none (written before the support stage, or by an older version)."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8")).get("support", {}).get("surfaces")
+        return None if doc is None else SupportSurfaces.from_json(doc)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+        raise InputError(f"malformed support surfaces in a scan frame file ({e})", path) from e
 
 
 def latest_frame(inputs: StageInputs) -> ScanFrame:
@@ -195,7 +209,7 @@ class SupportStage(Stage):
     """Gravity frame from the floor (or table top), floor/wall/ceiling points removed."""
 
     name = "support"
-    version = 1
+    version = 2
     Config = SupportStageConfig
     kinds = SCAN_KINDS
 
@@ -217,7 +231,8 @@ class SupportStage(Stage):
         planes = {"support_kind": sup.support_kind, "method": sup.method, "up_metric": sup.up.round(9).tolist(),
                   "floor_plane_metric": None if sup.floor_plane is None else _plane_list([sup.floor_plane])[0],
                   "wall_planes_metric": _plane_list(sup.wall_planes), "table_planes_metric": _plane_list(sup.table_planes),
-                  "ceiling_plane_metric": None if sup.ceiling_plane is None else _plane_list([sup.ceiling_plane])[0]}
+                  "ceiling_plane_metric": None if sup.ceiling_plane is None else _plane_list([sup.ceiling_plane])[0],
+                  "surfaces": support_surfaces(sup, metric.points).to_json()}
         fr = write_frame(workspace.dir / FRAME_FILE, ScanFrame(frame.metric_from_input, gravity), {"support": planes})
         summary = {"support_kind": sup.support_kind, "method": sup.method, "n_walls": len(sup.wall_planes),
                    "n_tables": len(sup.table_planes), "ceiling": sup.ceiling_plane is not None,
@@ -286,20 +301,25 @@ class SegmentStage(Stage):
 
 @dataclass(frozen=True)
 class CanonicaliseConfig:
-    """min_points : objects with fewer points are dropped with a warning (the model needs a shape)."""
+    """min_points : objects with fewer points are dropped with a warning (the model needs a shape).
+    support_tolerance : an object stands on a table top at most this far above its bottom (m).
+    """
 
     min_points: int = 30
+    support_tolerance: float = 0.02
 
     def __post_init__(self) -> None:
         if self.min_points < 3:
             raise ValueError(f"min_points must be >= 3, got {self.min_points}")
+        if self.support_tolerance < 0:
+            raise ValueError(f"support_tolerance must be >= 0, got {self.support_tolerance}")
 
 
 class CanonicaliseStage(Stage):
     """Each object's canonical frame: gravity up, bbox centre at 0, unit diagonal, yaw 0."""
 
     name = "canonicalise"
-    version = 1
+    version = 2
     Config = CanonicaliseConfig
 
     def run(self, inputs: StageInputs, config: CanonicaliseConfig, workspace) -> StageResult:
@@ -307,10 +327,15 @@ class CanonicaliseStage(Stage):
 
         _, objects_path = inputs.latest("objects")
         entries = read_objects(objects_path)
-        up = latest_frame(inputs).up_frame_from_input
+        frame = latest_frame(inputs)
+        up = frame.up_frame_from_input
+        surfaces = None
+        if frame.gravity_from_input is not None:
+            surfaces = read_support_surfaces(inputs.latest("frame")[1])
         out: List[ObjectEntry] = []
         warnings: List[str] = []
         diagonals: Dict[str, float] = {}
+        supports: Dict[str, Optional[Dict[str, Any]]] = {}
         for e in entries:
             pts = e.read_points(inputs.item_dir).points
             if len(pts) < config.min_points:
@@ -321,14 +346,20 @@ class CanonicaliseStage(Stage):
             except ValueError as err:  # all points coincide
                 warnings.append(f"object {e.instance}: {err}: dropped")
                 continue
-            out.append(ObjectEntry(e.instance, e.points, obj.world_from_canonical, e.category))
+            kind = z = gap = None
+            if surfaces is not None:
+                sup = object_support(_apply(up, pts), surfaces, config.support_tolerance)
+                if sup.kind != "none":
+                    kind, z, gap = sup.kind, sup.z, sup.gap
+            out.append(ObjectEntry(e.instance, e.points, obj.world_from_canonical, e.category, kind, z, gap))
             diagonals[str(e.instance)] = round(float(obj.normalization.scale), 6)
+            supports[str(e.instance)] = None if kind is None else {"kind": kind, "z": round(z, 4), "gap": round(gap, 4)}
         if not out:
             raise StageError(self.name, "no object found" + (f" ({'; '.join(warnings[:3])})" if warnings else ""),
                              item=inputs.item.name)
         path = write_objects(workspace.dir / OBJECTS_FILE, out)
         summary = {"n_objects": len(out), "n_dropped": len(entries) - len(out), "diagonal": diagonals,
-                   "warnings": warnings}
+                   "support": supports, "warnings": warnings}
         return StageResult(outputs={"objects": path}, summary=summary)
 
 
