@@ -82,10 +82,11 @@ def _palette(n: int) -> np.ndarray:
 
 
 def splat(points: np.ndarray, labels: np.ndarray, size=(800, 560), azim_deg: float = -60.0,
-          elev_deg: float = 35.0) -> np.ndarray:
+          elev_deg: float = 35.0, colors: np.ndarray = None) -> np.ndarray:
     """(H, W, 3) uint8 orthographic z-buffered splat of ``points`` (N, 3, Z up).
 
     labels (N,) : >= 0 instance colours, -1 dark grey (noise / dropped), -2 light grey (floor, walls).
+    colors : (N, 3) float RGB in [0, 1] instead of the label colours (labels then only order nothing).
     A hand-written splat: the shared renderer draws meshes, and one pixel per point is all this needs.
     """
     a, e = np.radians(azim_deg), np.radians(elev_deg)
@@ -103,6 +104,8 @@ def splat(points: np.ndarray, labels: np.ndarray, size=(800, 560), azim_deg: flo
     col = np.full((len(points), 3), 0.45)
     col[labels == -2] = 0.82
     col[labels >= 0] = _palette(len(ids))[np.searchsorted(ids, labels[labels >= 0])]
+    if colors is not None:
+        col = np.asarray(colors, np.float64).copy()
     col *= (0.7 + 0.3 * (depth.max() - depth) / max(np.ptp(depth), 1e-9))[:, None]
     img = np.full((h, w, 3), 255, np.uint8)
     for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):  # 2x2 splats, nearest point per pixel wins

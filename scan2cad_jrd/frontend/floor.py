@@ -40,6 +40,9 @@ class FloorConfig:
     max_thickness : a cell's floor layer: heights within this above the cell's 5th percentile.
     min_cell_points : a cell with fewer floor-layer points has no level of its own.
     tilt_prior_deg : standard deviation of the tilt prior about the trusted axis (when one is given).
+    low_quantile : the plane fit starts from the plane with this share of the cell levels below it
+        (see :func:`robust_plane`): the floor is the lowest extended layer.
+    max_fit_points : the plane is fitted on an even stride of at most this many points.
     fit_tilt : False keeps the initial normal and fits only the offset (a trusted file axis).
     max_warp : cells whose level departs more than this from the plane are not floor (a rug, a
         step, the bottom of a piece of furniture); their level comes from the neighbours.
@@ -61,6 +64,8 @@ class FloorConfig:
     max_thickness: float = 0.10
     min_cell_points: int = 20
     tilt_prior_deg: float = 2.0
+    low_quantile: float = 0.25
+    max_fit_points: int = 200_000
     fit_tilt: bool = True
     max_warp: float = 0.06
     warp_radius: int = 1
@@ -86,6 +91,10 @@ class FloorConfig:
             raise InputError(f"FloorConfig needs min_band <= max_band, got {self.min_band}, {self.max_band}")
         if not 50.0 <= self.band_percentile < 100.0:
             raise InputError(f"FloorConfig.band_percentile must be in [50, 100), got {self.band_percentile}")
+        if self.max_fit_points < 1000:
+            raise InputError(f"FloorConfig.max_fit_points must be >= 1000, got {self.max_fit_points}")
+        if not 0.0 < self.low_quantile < 1.0:
+            raise InputError(f"FloorConfig.low_quantile must be in (0, 1), got {self.low_quantile}")
         if self.min_cell_points < 3 or self.column_min_points < 1 or self.tilt_prior_deg <= 0:
             raise InputError("FloorConfig needs min_cell_points >= 3, column_min_points >= 1, tilt_prior_deg > 0")
         if self.band_factor <= 0:
@@ -107,12 +116,16 @@ class CellLevels(NamedTuple):
 def _cell_runs(ij: np.ndarray, values: np.ndarray):
     """Group ``values`` (N,) by cell ``ij`` (N, 2), each run sorted ascending: ``(cells (C, 2),
     run of each sorted value (N,), sorted values (N,), run starts (C,), run lengths (C,))``."""
-    cells, inverse = np.unique(ij, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    order = np.lexsort((values, inverse))
-    ks = inverse[order]
-    counts = np.bincount(ks, minlength=len(cells))
-    return cells, ks, values[order], np.r_[0, np.cumsum(counts)[:-1]], counts
+    lo = ij.min(0)
+    width = int(ij[:, 1].max() - lo[1] + 1)
+    key = (ij[:, 0] - lo[0]) * width + (ij[:, 1] - lo[1])
+    order = np.lexsort((values, key))
+    ksort = key[order]
+    starts = np.flatnonzero(np.r_[True, ksort[1:] != ksort[:-1]])
+    counts = np.diff(np.r_[starts, len(ksort)])
+    first = ksort[starts]
+    cells = np.c_[first // width + lo[0], first % width + lo[1]]
+    return cells, np.repeat(np.arange(len(starts)), counts), values[order], starts, counts
 
 
 def cell_levels(xy: np.ndarray, h: np.ndarray, origin: np.ndarray, config: FloorConfig,
@@ -146,9 +159,28 @@ class RobustPlane(NamedTuple):
     inliers: np.ndarray
 
 
+def _weighted_plane(q: np.ndarray, z: np.ndarray, w: np.ndarray, prior: Optional[Tuple[float, float]],
+                    lam: float) -> Optional[Tuple[float, float, float]]:
+    """Weighted least squares ``z = a qx + b qy + c`` with a ridge ``lam`` pulling (a, b) to ``prior``."""
+    design = np.c_[q, np.ones(len(z))]
+    lhs = design.T @ (design * w[:, None])
+    rhs = design.T @ (w * z)
+    a0, b0 = prior if prior is not None else (0.0, 0.0)
+    ridge = lam if prior is not None else 1e-9
+    lhs[0, 0] += ridge
+    lhs[1, 1] += ridge
+    rhs[0] += ridge * a0
+    rhs[1] += ridge * b0
+    try:
+        a, b, c = np.linalg.solve(lhs, rhs)
+    except np.linalg.LinAlgError:
+        return None
+    return float(a), float(b), float(c)
+
+
 def robust_plane(xy: np.ndarray, z: np.ndarray, prior_slopes: Optional[Tuple[float, float]] = None,
-                 prior_sigma: float = 0.035, fit_tilt: bool = True, iterations: int = 20,
-                 weights: Optional[np.ndarray] = None) -> RobustPlane:
+                 prior_sigma: float = 0.035, fit_tilt: bool = True, iterations: int = 30,
+                 weights: Optional[np.ndarray] = None, low_quantile: Optional[float] = None) -> RobustPlane:
     """Tukey-IRLS plane ``z = a x + b y + c`` through samples ``xy`` (C, 2), ``z`` (C,).
 
     weights : (C,) prior weight of each sample (e.g. its point count), multiplied into the Tukey
@@ -156,46 +188,62 @@ def robust_plane(xy: np.ndarray, z: np.ndarray, prior_slopes: Optional[Tuple[flo
     prior_slopes : (a0, b0) with a Gaussian prior of standard deviation ``prior_sigma`` on each
         slope (a ridge term scaled by the residual variance); None: no prior.
     fit_tilt : False fits only ``c`` (slopes fixed at the prior, or 0).
-    The scale is 1.4826 x the median absolute residual, recomputed at each iteration.
+    low_quantile : start from the plane with this share of the samples below it (quantile
+        regression by IRLS), then run Tukey with the scale of the samples near it: the lowest
+        well-supported layer wins even when most samples lie above it (a bed hiding most of a
+        floor). None: start from the median offset.
+    The Tukey scale is 1.4826 x the median absolute residual of the samples Tukey keeps.
     """
     if len(z) == 0:
         raise InputError("robust_plane needs at least one sample")
+    if low_quantile is not None and not 0.0 < low_quantile < 1.0:
+        raise InputError(f"low_quantile must be in (0, 1), got {low_quantile}")
     a0, b0 = prior_slopes if prior_slopes is not None else (0.0, 0.0)
     base = np.ones(len(z)) if weights is None else np.asarray(weights, np.float64) / np.mean(weights)
     centre = xy.mean(0)
     q = xy - centre
-    if not fit_tilt or len(z) < 3:
-        a, b = a0, b0
-        c = float(np.median(z - q @ [a, b]))
+    tilt = fit_tilt and len(z) >= 3
+    a, b = a0, b0
+    c = float(np.median(z - q @ [a, b]))
+    lam = 0.0
+    if low_quantile is not None:
+        c = float(np.quantile(z - q @ [a, b], low_quantile))
+        for _ in range(iterations):
+            r = z - (q @ [a, b] + c)
+            eps = max(1e-4, 0.05 * float(np.median(np.abs(r))))
+            wq = base * np.where(r > 0, low_quantile, 1.0 - low_quantile) / np.maximum(np.abs(r), eps)
+            if not tilt:
+                c = float(np.quantile(z - q @ [a, b], low_quantile))
+                break
+            lam = 1e-4 ** 2 / prior_sigma ** 2 * wq.sum() / len(z)
+            sol = _weighted_plane(q, z, wq, prior_slopes, lam)
+            if sol is None:
+                break
+            done = abs(sol[0] - a) + abs(sol[1] - b) < 1e-7 and abs(sol[2] - c) < 1e-6
+            a, b, c = sol
+            if done:
+                break
+        r = z - (q @ [a, b] + c)
+        below = np.abs(r[r <= 0])
+        scale = max(2.0 * 1.4826 * float(np.median(below)) if len(below) else 1e-4, 1e-4)
     else:
-        a, b, c = a0, b0, float(np.median(z - q @ [a0, b0]))
-    w = np.ones(len(z))
-    scale = 1.0
+        scale = max(1.4826 * float(np.median(np.abs(z - q @ [a, b] - c))), 1e-4)
     for _ in range(iterations):
         r = z - (q @ [a, b] + c)
-        scale = max(1.4826 * float(np.median(np.abs(r))), 1e-4)
         w = base * _tukey_weights(r, scale)
-        if not fit_tilt or len(z) < 3:
-            if w.sum() > 0:
-                c = float(np.sum(w * (z - q @ [a, b])) / w.sum())
-            continue
-        design = np.c_[q, np.ones(len(z))]
-        lhs = design.T @ (design * w[:, None])
-        rhs = design.T @ (w * z)
-        if prior_slopes is not None:
-            lam = scale ** 2 / prior_sigma ** 2
-            lhs[0, 0] += lam
-            lhs[1, 1] += lam
-            rhs[0] += lam * a0
-            rhs[1] += lam * b0
-        else:
-            lhs[:2, :2] += 1e-9 * np.eye(2)
-        try:
-            a_new, b_new, c_new = np.linalg.solve(lhs, rhs)
-        except np.linalg.LinAlgError:
+        if w.sum() <= 0:
             break
-        done = abs(a_new - a) + abs(b_new - b) < 1e-7 and abs(c_new - c) < 1e-6
-        a, b, c = float(a_new), float(b_new), float(c_new)
+        if tilt:
+            sol = _weighted_plane(q, z, w, prior_slopes, scale ** 2 / prior_sigma ** 2 * w.sum() / base.sum())
+            if sol is None:
+                break
+        else:
+            sol = (a, b, float(np.sum(w * (z - q @ [a, b])) / w.sum()))
+        done = abs(sol[0] - a) + abs(sol[1] - b) < 1e-7 and abs(sol[2] - c) < 1e-6
+        a, b, c = sol
+        r = z - (q @ [a, b] + c)
+        kept = _tukey_weights(r, scale) > 0
+        scale = max(1.4826 * float(np.median(np.abs(r[kept]))) if kept.any() else scale, 1e-4)
         if done:
             break
     r = z - (q @ [a, b] + c)
@@ -211,6 +259,8 @@ def fit_floor_plane(points_g: np.ndarray, config: FloorConfig = FloorConfig(),
     Three rounds of cell levels and a robust plane, each in a window around the last plane.
     Returns None when no cell holds ``min_cell_points`` floor candidates.
     """
+    if len(points_g) > config.max_fit_points:  # cell medians need no more: an even stride keeps the coverage
+        points_g = points_g[:: int(np.ceil(len(points_g) / config.max_fit_points))]
     h = points_g[:, 2]
     cand = np.abs(h) <= config.window
     if np.count_nonzero(cand) < config.min_cell_points:
@@ -227,7 +277,7 @@ def fit_floor_plane(points_g: np.ndarray, config: FloorConfig = FloorConfig(),
             break
         centres = origin + (lv.ij[ok] + 0.5) * config.cell
         plane = robust_plane(centres, lv.level[ok], prior_slopes, np.tan(np.radians(config.tilt_prior_deg)),
-                             config.fit_tilt, weights=lv.count[ok])
+                             config.fit_tilt, weights=lv.count[ok], low_quantile=config.low_quantile)
         window = max(config.max_thickness + config.max_warp, 4.0 * plane.sigma)
     return plane
 
@@ -413,7 +463,9 @@ def floor_mask(points_g: np.ndarray, surface: FloorSurface, config: FloorConfig 
     saved = layer[np.isfinite(kth)]
     if config.flat_normal_z < 1.0 and len(saved):
         # a saved point on a horizontal patch is bare floor beside (or under) an object
-        nz = np.abs(local_normals(points_g, saved, config.normal_radius, config.normal_neighbours)[:, 2])
+        near = np.flatnonzero(rel <= band + config.normal_radius)  # the neighbourhoods lie in the band's reach
+        pos = np.searchsorted(near, saved)
+        nz = np.abs(local_normals(points_g[near], pos, config.normal_radius, config.normal_neighbours)[:, 2])
         saved = saved[nz <= config.flat_normal_z]
     drop[saved] = False
     return drop

@@ -1,4 +1,7 @@
-"""The real PCL depth scans (camera frame, NaN holes) go through denoise, support and segmentation."""
+"""The real scans: the PCL depth scans (camera frame, NaN holes) go through denoise, support and
+segmentation; the ScanNet room's floor removal keeps its labelled objects."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -40,3 +43,33 @@ def test_pcl_scan_runs_through_the_front_end(shared_data, name):
         mug = max(seg.instances, key=len)
         ext = np.ptp(off.cloud.points[mug], axis=0)
         assert 0.05 < ext.max() < 0.2
+
+
+def test_scannet_room_floor_keeps_the_objects(shared_data):
+    """The reconstructed ScanNet room (thick, warped floor; labelled vertices): the floor plane is
+    within 0.5 deg of a plane fitted to the floor-labelled vertices, and at most 2 % of the points of
+    the labelled objects go with the floor (the flat RANSAC floor and its band took 7 %)."""
+    from scan2cad_jrd.frontend.planes import fit_plane
+    from scan2cad_jrd.frontend.support import support_mask
+    from scan2cad_jrd.io.scannet import SCANNET_CEILING, SCANNET_FLOOR, SCANNET_WALL, read_scannet_scene
+
+    folder = shared_data / "scans" / "scannet_scene0000_00"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} not found")
+    scene = read_scannet_scene(folder)
+    den = denoise(scene.cloud, DenoiseConfig(voxel_size=0.01))
+    pts, label, inst = den.cloud.points, den.cloud.attributes["label"], den.cloud.attributes["instance"]
+    n_ref, _ = fit_plane(pts[label == SCANNET_FLOOR])
+    objects = (inst >= 0) & ~np.isin(label, [SCANNET_WALL, SCANNET_FLOOR, SCANNET_CEILING])
+    lost = {}
+    for name, cfg in (("before", SupportConfig(robust_floor=False, keep_columns=False)), ("after", SupportConfig())):
+        sup = find_support(den.cloud, cfg)
+        walls = support_mask(pts, replace(sup, floor_plane=None))
+        floor = support_mask(pts, sup) & ~walls
+        lost[name] = floor[objects].mean()
+        tilt = np.degrees(np.arccos(min(1.0, abs(float(sup.up @ n_ref)))))
+        if name == "after":
+            assert tilt < 0.5
+            assert sup.support_kind == "floor" and sup.method == "planes"
+            assert floor[label == SCANNET_FLOOR].mean() > 0.8  # most of the labelled floor still goes
+    assert lost["after"] <= 0.02 < 0.05 < lost["before"]
