@@ -1,5 +1,5 @@
-"""Scan front-end: units, denoising, planes and support (gravity, floor, walls), instance
-segmentation, canonical objects, yaw.
+"""Scan front-end: units, denoising, planes and support (gravity, a robust floor, walls), instance
+segmentation, canonical objects and what they stand on, yaw.
 
 Each stage has a frozen config and a result dataclass and can be used alone; :func:`process_scan`
 chains them.
@@ -7,6 +7,7 @@ chains them.
 from scan2cad_jrd.frontend.denoise import DenoiseConfig, DenoiseResult, denoise, voxel_representatives
 from scan2cad_jrd.frontend.floor import FloorConfig, FloorSurface
 from scan2cad_jrd.frontend.margins import MarginConfig
+from scan2cad_jrd.frontend.object_support import ObjectSupport, SupportSurfaces, object_support, snap_to_support
 from scan2cad_jrd.frontend.objects import CanonicalObject, canonicalize, recanonicalize, uncanonicalize
 from scan2cad_jrd.frontend.planes import PlaneSearchConfig, Surface, extract_planes, ransac_plane
 from scan2cad_jrd.frontend.process import FrontendConfig, FrontendResult, process_scan
@@ -25,6 +26,7 @@ from scan2cad_jrd.frontend.yaw import TemplateChamferScorer, YawConfig, YawResul
 __all__ = [
     "DenoiseConfig", "DenoiseResult", "denoise", "voxel_representatives",
     "FloorConfig", "FloorSurface", "MarginConfig",
+    "ObjectSupport", "SupportSurfaces", "object_support", "snap_to_support",
     "CanonicalObject", "canonicalize", "recanonicalize", "uncanonicalize",
     "PlaneSearchConfig", "Surface", "extract_planes", "ransac_plane",
     "FrontendConfig", "FrontendResult", "process_scan",

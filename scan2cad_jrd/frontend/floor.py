@@ -5,18 +5,27 @@ slightly warped; one RANSAC plane through such a slab tilts towards whatever fur
 also catches, and a fixed band above it then cuts the feet of every object. Here:
 
 * **levels**: the floor is measured per cell of a gravity-frame XY grid as the median of the cell's
-  *lowest layer* (heights within ``max_thickness`` of the cell's 5th percentile), so furniture above
-  the layer does not pull it up;
-* **plane**: a robust plane (Tukey IRLS) through the cell levels, optionally with a tilt prior
-  towards a trusted file up axis (a Gaussian on the two slopes, ``tilt_prior_deg``);
-* **surface**: the floor's height map, the plane plus each cell's smoothed residual (warp up to
-  ``max_warp``), interpolated bilinearly;
-* **band**: the floor's thickness, measured per cell *below* its level (nothing stands below the
-  floor, so that side is floor only) and mirrored above it;
+  *lowest layer* (heights within ``max_thickness`` of the cell's 5th percentile; for the surface,
+  within twice the floor's measured thickness), so furniture above the layer does not pull it up;
+* **plane**: a robust plane through the cell levels: quantile regression at ``low_quantile`` (the
+  floor is the lowest extended layer, even where a bed hides most of it) refined by Tukey IRLS,
+  weighted by the cells' point counts, optionally with a tilt prior towards a trusted file up axis
+  (a Gaussian on the two slopes, ``tilt_prior_deg``);
+* **surface**: the floor's height map, each cell's level (warp up to ``max_warp``) except cells that
+  stand above the morphological opening of the map (a pedestal's base disc, a mat: not floor),
+  filled in from the neighbours and interpolated bilinearly;
+* **band**: the floor's thickness, measured per cell *below* the surface (nothing stands below the
+  floor, so that side is floor only) and mirrored above it (``band_factor`` x its
+  ``band_percentile``);
 * **columns**: a point inside the band is kept when the surface above it continues upward into an
   object (``column_min_points`` points within ``column_radius`` in XY, between ``column_gap`` and
-  ``column_height`` above the band): chair casters, star bases, table pedestals and legs keep their
-  feet, the bare floor around them goes.
+  ``column_height`` above the band) and its own neighbourhood is not a horizontal patch: chair
+  casters, star bases, table pedestals and legs keep their feet, the bare floor around them goes.
+
+Limits: object parts lying flat inside the floor's thickness (a towel on the floor, the inner
+bottom of a bin, a mat) cannot be told from the floor and go with it; floor that rises above the
+band in patches narrower than the opening (a step, a raised tray, a second layer from drift) stays.
+Stage times: ``benchmarks/results/frontend.md``; measured effect: ``benchmarks/results/floor.md``.
 
 All heights are in metres in a gravity frame (Z up, the floor plane at Z = 0) unless said otherwise.
 """
@@ -395,15 +404,15 @@ def _cell_depths(xy: np.ndarray, rel: np.ndarray, origin: np.ndarray, config: Fl
     return cells, -rs[starts + (q * (counts - 1)).astype(np.int64)], counts
 
 
-def floor_surface(points_g: np.ndarray, config: FloorConfig = FloorConfig(), flat: bool = False,
+def floor_surface(points_g: np.ndarray, config: FloorConfig = FloorConfig(),
                   fixed_band: Optional[float] = None) -> FloorSurface:
     """The floor's height map and band from ``points_g`` (N, 3, gravity frame, floor plane at 0).
 
     Levels per cell (:func:`cell_levels`) with a layer of twice the floor's overall thickness (so
     a low object just above the slab stays out), limited to ``max_warp``, without the cells raised
     above the opened map (:func:`open_levels`), filled in from the neighbours; the band per cell from the depths below the
-    surface (``band_factor`` x their ``band_percentile``). flat : level 0 everywhere (no warp);
-    fixed_band : one band everywhere instead of the measured thickness.
+    surface (``band_factor`` x their ``band_percentile``). fixed_band : one band everywhere instead
+    of the measured thickness.
     """
     cand = points_g[np.abs(points_g[:, 2]) <= config.window]
     if len(cand) < config.min_cell_points:
@@ -420,7 +429,7 @@ def floor_surface(points_g: np.ndarray, config: FloorConfig = FloorConfig(), fla
     valid = np.zeros(shape, bool)
     level[lv.ij[ok, 0], lv.ij[ok, 1]] = lv.level[ok]
     valid[lv.ij[ok, 0], lv.ij[ok, 1]] = True
-    if flat or not valid.any():
+    if not valid.any():
         level = np.zeros(shape)
     else:
         # a cell standing above the opened map is an object's low surface: its level comes from around it

@@ -6,8 +6,11 @@ normal estimation) to catch walls. The up direction comes from the plane normals
 among the planes near an up *hint* ("+z" for world-frame files, "-y" with the sensor above the
 support for camera frames, chosen automatically) the most supported family of near-parallel planes
 gives the direction and its lowest member is the floor. A scan with no floor (a table top seen from
-above) gets the dominant horizontal plane as its support. Floor and walls are removed with a band
-that follows their measured noise (depth noise grows with range).
+above) gets the dominant horizontal plane as its support. The RANSAC floor is then refined into a
+robust plane through per-cell floor levels with a warped height map and a removal band measured
+from the floor's thickness (:mod:`scan2cad_jrd.frontend.floor`), so a thick, slightly warped
+reconstructed floor neither tilts the gravity frame nor cuts the feet of what stands on it; walls
+are removed with a band that follows their measured noise (depth noise grows with range).
 
 Planes are stored as ``(nx, ny, nz, d)`` with ``n . x = d`` in the *input* frame (the convention of
 ``CADSource.symmetry_plane``); the floor normal points up, wall normals point into the room.
