@@ -1,12 +1,14 @@
-"""Scan front-end: units, denoising, planes and support (gravity, floor, walls), instance
-segmentation, canonical objects, yaw.
+"""Scan front-end: units, denoising, planes and support (gravity, a robust floor, walls), instance
+segmentation, canonical objects and what they stand on, yaw.
 
 Each stage has a frozen config and a result dataclass and can be used alone; :mod:`.process` is the
 one chain of them (its steps, their order and configs), used by :func:`process_scan`, the pipeline's
 front-end stages and the front-end benchmark.
 """
 from scan2cad_jrd.frontend.denoise import DenoiseConfig, DenoiseResult, denoise, voxel_representatives
-from scan2cad_jrd.frontend.margins import MarginConfig, MarginGrid
+from scan2cad_jrd.frontend.floor import FloorConfig, FloorSurface
+from scan2cad_jrd.frontend.margins import MarginConfig
+from scan2cad_jrd.frontend.object_support import ObjectSupport, SupportSurfaces, object_support, snap_to_support
 from scan2cad_jrd.frontend.objects import CanonicalObject, canonicalize, recanonicalize, uncanonicalize
 from scan2cad_jrd.frontend.process import (
     STEPS,
@@ -38,7 +40,8 @@ from scan2cad_jrd.geometry.planes import PlaneSearchConfig, Surface, extract_pla
 
 __all__ = [
     "DenoiseConfig", "DenoiseResult", "denoise", "voxel_representatives",
-    "MarginConfig", "MarginGrid",
+    "FloorConfig", "FloorSurface", "MarginConfig",
+    "ObjectSupport", "SupportSurfaces", "object_support", "snap_to_support",
     "CanonicalObject", "canonicalize", "recanonicalize", "uncanonicalize",
     "PlaneSearchConfig", "Surface", "extract_planes", "ransac_plane",
     "STEPS", "ScanFrame", "DenoiseStepConfig", "SupportStepConfig", "SegmentStepConfig", "CanonicaliseStepConfig",

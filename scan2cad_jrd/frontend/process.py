@@ -123,13 +123,18 @@ class SegmentStepConfig:
 
 @dataclass(frozen=True)
 class CanonicaliseStepConfig:
-    """min_points : objects with fewer points are dropped with a warning (the model needs a shape)."""
+    """min_points : objects with fewer points are dropped with a warning (the model needs a shape).
+    support_tolerance : an object stands on a table top at most this far above its bottom (m).
+    """
 
     min_points: int = 30
+    support_tolerance: float = 0.02
 
     def __post_init__(self) -> None:
         if self.min_points < 3:
             raise ValueError(f"min_points must be >= 3, got {self.min_points}")
+        if self.support_tolerance < 0:
+            raise ValueError(f"support_tolerance must be >= 0, got {self.support_tolerance}")
 
 
 @dataclass(frozen=True)

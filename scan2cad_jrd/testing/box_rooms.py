@@ -195,3 +195,4 @@ def make_tabletop(seed: int, density: float = 6000.0, noise: float = 0.002) -> P
     pts = np.concatenate(parts)
     pts += rng.normal(0, noise, pts.shape)
     return PointCloud(pts, attributes={"instance": np.concatenate(labels).astype(np.int64)})
+

@@ -15,10 +15,12 @@ travels in a ``frame`` artifact (``frame.json``, the latest one wins):
 Outputs (fixed names in each stage folder):
 
 * denoise: ``cloud.npz`` (kept points), ``frame.json``;
-* support: ``cloud.npz`` (floor, walls and ceiling removed), ``frame.json`` (planes too);
+* support: ``cloud.npz`` (floor, walls and ceiling removed), ``frame.json`` (planes too, and the
+  support surfaces: the floor's height map and the table tops, gravity frame);
 * segment: ``objects/<NN>.npz`` per instance and ``objects.json``;
 * canonicalise: ``objects.json`` with each object's ``world_from_object`` (canonical → input frame,
-  yaw 0: the pose stage turns it).
+  yaw 0: the pose stage turns it) and the surface it stands on (``support_kind``, ``support_z``,
+  ``support_gap``, gravity frame; :mod:`scan2cad_jrd.frontend.object_support`).
 
 Nothing left to work on (all points removed, no instance found, every object too small) is a
 StageError ("no object found"), so the item fails alone.
@@ -32,6 +34,8 @@ from typing import Any, Dict, List, Optional
 import numpy as np
 
 from scan2cad_jrd.errors import InputError, PathLike, StageError
+from scan2cad_jrd.frontend.object_support import SupportSurfaces, object_support, support_surfaces
+from scan2cad_jrd.geometry.transforms import apply_transform
 from scan2cad_jrd.frontend.process import (
     IDENTITY_FRAME,
     CanonicaliseStepConfig,
@@ -41,6 +45,7 @@ from scan2cad_jrd.frontend.process import (
     SupportStepConfig,
     canonicalise_step,
     denoise_step,
+    in_metres,
     segment_step,
     support_step,
 )
@@ -80,6 +85,17 @@ def read_frame(path: PathLike) -> ScanFrame:
                          None if g is None else as_array("gravity_from_input", g, np.float64, (4, 4)))
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
         raise InputError(f"not a scan frame file ({e})", path) from e
+
+
+def read_support_surfaces(path: PathLike) -> Optional[SupportSurfaces]:
+    """The support surfaces stored in a ``frame.json`` by the support stage, or None when it has
+    none (written before the support stage, or by an older version)."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8")).get("support", {}).get("surfaces")
+        return None if doc is None else SupportSurfaces.from_json(doc)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+        raise InputError(f"malformed support surfaces in a scan frame file ({e})", path) from e
 
 
 def latest_frame(inputs: StageInputs) -> ScanFrame:
@@ -153,7 +169,7 @@ class SupportStage(Stage):
     (:func:`~scan2cad_jrd.frontend.process.support_step`)."""
 
     name = "support"
-    version = 1
+    version = 2
     Config = SupportStepConfig
     kinds = SCAN_KINDS
 
@@ -170,7 +186,8 @@ class SupportStage(Stage):
         planes = {"support_kind": sup.support_kind, "method": sup.method, "up_metric": sup.up.round(9).tolist(),
                   "floor_plane_metric": None if sup.floor_plane is None else _plane_list([sup.floor_plane])[0],
                   "wall_planes_metric": _plane_list(sup.wall_planes), "table_planes_metric": _plane_list(sup.table_planes),
-                  "ceiling_plane_metric": None if sup.ceiling_plane is None else _plane_list([sup.ceiling_plane])[0]}
+                  "ceiling_plane_metric": None if sup.ceiling_plane is None else _plane_list([sup.ceiling_plane])[0],
+                  "surfaces": support_surfaces(sup, in_metres(cloud, latest_frame(inputs)).points).to_json()}
         fr = write_frame(workspace.dir / FRAME_FILE, step.frame, {"support": planes})
         summary = {"support_kind": sup.support_kind, "method": sup.method, "n_walls": len(sup.wall_planes),
                    "n_tables": len(sup.table_planes), "ceiling": sup.ceiling_plane is not None,
@@ -216,7 +233,7 @@ class CanonicaliseStage(Stage):
     (:func:`~scan2cad_jrd.frontend.process.canonicalise_step`)."""
 
     name = "canonicalise"
-    version = 1
+    version = 2
     Config = CanonicaliseStepConfig
 
     def run(self, inputs: StageInputs, config: CanonicaliseStepConfig, workspace) -> StageResult:
@@ -227,13 +244,27 @@ class CanonicaliseStage(Stage):
         kept = [entries[i] for i in step.kept]
         out = [ObjectEntry(e.instance, e.points, obj.world_from_canonical, e.category)
                for e, obj in zip(kept, step.objects)]
+        frame = latest_frame(inputs)
+        surfaces = read_support_surfaces(inputs.latest("frame")[1]) if frame.gravity_from_input is not None else None
+        supports: Dict[str, Optional[Dict[str, Any]]] = {}
+        if surfaces is not None:
+            up = frame.up_frame_from_input
+            for k, (e, obj) in enumerate(zip(kept, step.objects)):
+                sup = object_support(apply_transform(up, e.read_points(inputs.item_dir).points), surfaces,
+                                     config.support_tolerance)
+                if sup.kind != "none":
+                    out[k] = ObjectEntry(e.instance, e.points, obj.world_from_canonical, e.category,
+                                         sup.kind, sup.z, sup.gap)
+                    supports[str(e.instance)] = {"kind": sup.kind, "z": round(sup.z, 4), "gap": round(sup.gap, 4)}
+                else:
+                    supports[str(e.instance)] = None
         if not out:
             why = f" ({'; '.join(step.warnings[:3])})" if step.warnings else ""
             raise StageError(self.name, "no object found" + why, item=inputs.item.name)
         path = write_objects(workspace.dir / OBJECTS_FILE, out)
         diagonals = {str(e.instance): round(float(obj.normalization.scale), 6) for e, obj in zip(kept, step.objects)}
         summary = {"n_objects": len(out), "n_dropped": len(entries) - len(out), "diagonal": diagonals,
-                   "warnings": step.warnings}
+                   "support": supports, "warnings": step.warnings}
         return StageResult(outputs={"objects": path}, summary=summary)
 
 
