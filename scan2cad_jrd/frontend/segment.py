@@ -11,6 +11,12 @@ what stands under it, and small floor-standing fragments (a leg seen by a few pi
 nearest object. Scans that come segmented are taken as they are (:func:`instances_from_attribute`,
 :func:`instances_from_folder`).
 
+Large clouds (more than ``max_points``) are clustered on one representative point per voxel (the
+voxel chosen to leave about ``max_points`` of them, and small enough that every ``eps`` ball still
+holds many of them); every point then takes the instance of its nearest representative (KD-tree).
+Time and memory then grow with ``max_points``, plus O(N log M) for the label propagation, instead
+of with the density of the scan.
+
 Input clouds are in the gravity frame (Z up, floor at Z = 0, metres).
 """
 from __future__ import annotations
@@ -24,6 +30,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from scan2cad_jrd.errors import InputError, PathLike
+from scan2cad_jrd.frontend.denoise import voxel_representatives, voxel_size_for_target
 from scan2cad_jrd.structures import PointCloud
 
 logger = logging.getLogger(__name__)
@@ -58,6 +65,14 @@ class SegmentConfig:
         off).
     above_margin, rise_fraction : a piece with more than ``rise_fraction`` of its points higher than
         ``above_margin`` above the surface is its own object.
+    max_points : clouds with more points are clustered on voxel representatives (about this many,
+        the voxel at most ``eps / min_voxel_ratio``) and the labels propagated to every point by
+        nearest representative; point-count thresholds then count representatives. 0: never.
+    min_voxel_ratio : see ``max_points`` (2.5 keeps about 20 representatives in an ``eps`` disc of
+        a surface, well above ``min_points``).
+    spacing_samples : on large clouds the median nearest-neighbour spacing (for
+        ``adaptive_eps_factor``) is estimated from this many random points (seeded), each against
+        the whole cloud.
     """
 
     eps: float = 0.05
@@ -84,6 +99,9 @@ class SegmentConfig:
     floating_gap: float = 0.6
     above_margin: float = 0.05
     rise_fraction: float = 0.1
+    max_points: int = 100_000
+    min_voxel_ratio: float = 2.5
+    spacing_samples: int = 20_000
 
     def __post_init__(self) -> None:
         if not self.eps > 0 or self.min_points < 1 or self.min_cluster_points < 1:
@@ -92,6 +110,11 @@ class SegmentConfig:
             raise InputError(f"need 0 <= min_size < max_size, got {self.min_size}, {self.max_size}")
         if not (self.surface_band > 0 and self.surface_cell > 0 and 0 < self.surface_min_fraction < 1):
             raise InputError("surface_band, surface_cell must be > 0 and surface_min_fraction in (0, 1)")
+        if self.max_points and self.max_points < 1000:
+            raise InputError(f"max_points must be 0 (off) or >= 1000, got {self.max_points}")
+        if not self.min_voxel_ratio >= 1 or self.spacing_samples < 100:
+            raise InputError(f"need min_voxel_ratio >= 1 and spacing_samples >= 100, got "
+                             f"{self.min_voxel_ratio}, {self.spacing_samples}")
 
 
 @dataclass
@@ -126,6 +149,18 @@ def median_spacing(points: np.ndarray) -> float:
     pcd = o3d.geometry.PointCloud()
     pcd.points = o3d.utility.Vector3dVector(np.ascontiguousarray(points, np.float64))
     return float(np.median(np.asarray(pcd.compute_nearest_neighbor_distance())))
+
+
+def sampled_median_spacing(points: np.ndarray, n_samples: int, seed: int = 0) -> float:
+    """Median nearest-neighbour distance of ``n_samples`` random points of ``points`` (N, 3), each
+    against the whole cloud: an unbiased estimate of :func:`median_spacing` at a fraction of its cost."""
+    if len(points) < 2:
+        return 0.0
+    if len(points) <= n_samples:
+        return median_spacing(points)
+    pick = np.random.default_rng(seed).choice(len(points), n_samples, replace=False)
+    dist = cKDTree(points).query(points[pick], k=2)[0][:, 1]
+    return float(np.median(dist))
 
 
 def dbscan_labels(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
@@ -315,22 +350,11 @@ def _keep(points: np.ndarray, config: SegmentConfig, warnings: List[str]) -> boo
     return True
 
 
-def segment_instances(cloud: PointCloud, config: SegmentConfig = SegmentConfig()) -> SegmentResult:
-    """Cluster ``cloud`` (gravity frame, support removed) into object instances (see module doc)."""
-    if not isinstance(cloud, PointCloud):
-        raise InputError(f"segment_instances expects a PointCloud, got {type(cloud).__name__}")
-    pts = cloud.points
-    warnings: List[str] = []
-    n = len(pts)
-    if n == 0:
-        warnings.append("no points left to segment")
-        logger.warning(warnings[-1])
-        return SegmentResult([], np.zeros(0, np.int64), warnings, 0, [])
-    if config.adaptive_eps_factor > 0:
-        eps = max(config.eps, config.adaptive_eps_factor * median_spacing(pts))
-        if eps > config.eps:
-            logger.debug("sparse scan: DBSCAN eps raised from %.3g to %.3g", config.eps, eps)
-            config = replace(config, eps=eps)
+def _cluster(pts: np.ndarray, config: SegmentConfig, warnings: List[str]) -> Tuple[List[np.ndarray], int, int]:
+    """DBSCAN, split, merge and size filters on ``pts`` (N, 3) at ``config.eps`` (no adaptation).
+
+    Returns ``(instances (index arrays into pts), n_split, n_merged)``.
+    """
     labels = dbscan_labels(pts, config.eps, config.min_points)
     instances: List[np.ndarray] = []
     n_split = 0
@@ -346,7 +370,45 @@ def segment_instances(cloud: PointCloud, config: SegmentConfig = SegmentConfig()
     if config.fragment_points > 0:
         instances, n_frag = merge_fragments(pts, instances, config)
         n_merged += n_frag
-    instances = [i for i in instances if _keep(pts[i], config, warnings)]
+    return [i for i in instances if _keep(pts[i], config, warnings)], n_split, n_merged
+
+
+def _propagate(pts: np.ndarray, reps: np.ndarray, rep_instances: List[np.ndarray]) -> List[np.ndarray]:
+    """Instances of all of ``pts`` (N, 3) from instances of its representatives ``pts[reps]``: each
+    point takes the instance (or noise) of its nearest representative."""
+    rep_labels = np.full(len(reps), -1, np.int64)
+    for i, idx in enumerate(rep_instances):
+        rep_labels[idx] = i
+    nearest = cKDTree(pts[reps]).query(pts, k=1)[1]
+    return _groups(rep_labels[nearest])
+
+
+def segment_instances(cloud: PointCloud, config: SegmentConfig = SegmentConfig()) -> SegmentResult:
+    """Cluster ``cloud`` (gravity frame, support removed) into object instances (see module doc)."""
+    if not isinstance(cloud, PointCloud):
+        raise InputError(f"segment_instances expects a PointCloud, got {type(cloud).__name__}")
+    pts = cloud.points
+    warnings: List[str] = []
+    n = len(pts)
+    if n == 0:
+        warnings.append("no points left to segment")
+        logger.warning(warnings[-1])
+        return SegmentResult([], np.zeros(0, np.int64), warnings, 0, [])
+    large = bool(config.max_points) and n > config.max_points
+    if config.adaptive_eps_factor > 0:
+        spacing = sampled_median_spacing(pts, config.spacing_samples) if large else median_spacing(pts)
+        eps = max(config.eps, config.adaptive_eps_factor * spacing)
+        if eps > config.eps:
+            logger.debug("sparse scan: DBSCAN eps raised from %.3g to %.3g", config.eps, eps)
+            config = replace(config, eps=eps)
+    if large:
+        voxel = min(voxel_size_for_target(pts, config.max_points), config.eps / config.min_voxel_ratio)
+        reps = voxel_representatives(pts, voxel)
+        logger.debug("large cloud: clustering %d representatives (voxel %.3g) of %d points", len(reps), voxel, n)
+        rep_instances, n_split, n_merged = _cluster(pts[reps], config, warnings)
+        instances = _propagate(pts, reps, rep_instances)
+    else:
+        instances, n_split, n_merged = _cluster(pts, config, warnings)
     instances.sort(key=lambda a: int(a[0]))
     out = np.full(n, -1, np.int64)
     for i, idx in enumerate(instances):

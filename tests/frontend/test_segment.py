@@ -1,16 +1,19 @@
 """Instance segmentation on generated rooms; the split pass for touching objects; given labels."""
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from frontend_synth import chair_boxes, instance_iou, make_room, sample_boxes
 from scan2cad_jrd.errors import InputError
-from scan2cad_jrd.frontend.denoise import DenoiseConfig, denoise
+from scan2cad_jrd.frontend.denoise import DenoiseConfig, denoise, voxel_representatives, voxel_size_for_target
 from scan2cad_jrd.frontend.segment import (
     SegmentConfig,
     find_surface_height,
     instances_from_attribute,
     instances_from_clouds,
     instances_from_folder,
+    median_spacing,
+    sampled_median_spacing,
     segment_instances,
     split_cluster,
 )
@@ -102,3 +105,56 @@ def test_per_object_clouds_and_folder(tmp_path):
         instances_from_folder(tmp_path, suffixes=[".las"])
     with pytest.raises(InputError, match="not a folder"):
         instances_from_folder(tmp_path / "missing")
+
+
+# ------------------------------------------------------------------------------ large clouds
+
+
+def _dense_objects(seed):
+    """Objects of a generated room at a density well above the DBSCAN eps (about 1 cm spacing)."""
+    cloud, _ = make_room(seed, n_objects=4, density=6000)
+    sup = find_support(cloud)
+    return remove_support(cloud, sup).cloud.transformed(sup.gravity_from_input)
+
+
+def test_large_cloud_is_clustered_on_representatives_like_the_full_cloud():
+    cloud = _dense_objects(31)
+    assert len(cloud) > 20_000
+    full = segment_instances(cloud, SegmentConfig(max_points=0))
+    fast = segment_instances(cloud, SegmentConfig(max_points=5_000))
+    truth = cloud.attributes["instance"]
+    assert len(full) == len(fast) >= 3
+    # The same instances, point for point up to the boundaries the voxel grid moves.
+    iou = instance_iou(fast.instances, full.labels)
+    assert np.all(iou.max(1) >= 0.97), iou.max(1)
+    assert _recall(fast, truth) == _recall(full, truth)
+    # Every point is labelled: the propagated labels cover the cloud, instances match labels.
+    assert len(fast.labels) == len(cloud)
+    for i, idx in enumerate(fast.instances):
+        assert np.all(fast.labels[idx] == i) and np.all(np.diff(idx) > 0)
+    assert np.sum(fast.labels >= 0) == sum(len(i) for i in fast.instances)
+
+
+def test_large_cloud_labels_are_those_of_the_nearest_representative():
+    cloud = _dense_objects(32)
+    cfg = SegmentConfig(max_points=5_000, adaptive_eps_factor=0)
+    seg = segment_instances(cloud, cfg)
+    voxel = min(voxel_size_for_target(cloud.points, cfg.max_points), cfg.eps / cfg.min_voxel_ratio)
+    reps = voxel_representatives(cloud.points, voxel)
+    nearest = reps[cKDTree(cloud.points[reps]).query(cloud.points, k=1)[1]]
+    assert np.array_equal(seg.labels, seg.labels[nearest])  # slow reference: label = nearest rep's label
+
+
+def test_sampled_spacing_estimates_the_median_spacing():
+    pts = _dense_objects(33).points
+    exact = median_spacing(pts)
+    est = sampled_median_spacing(pts, 3000, seed=1)
+    assert est == pytest.approx(exact, rel=0.05)
+    assert sampled_median_spacing(pts[:10], 3000) == pytest.approx(median_spacing(pts[:10]), rel=1e-12)
+
+
+def test_max_points_is_validated():
+    with pytest.raises(InputError):
+        SegmentConfig(max_points=10)
+    with pytest.raises(InputError):
+        SegmentConfig(min_voxel_ratio=0.5)

@@ -1,0 +1,1 @@
+"""Helpers for checking the toolkit itself: generators of broken inputs for tests and benchmarks."""
