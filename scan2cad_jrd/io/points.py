@@ -76,7 +76,12 @@ def _finish(
     min_points: int,
     units_scale: float,
 ) -> PointCloud:
-    """Drop non-finite points, enforce ``min_points``, scale, and build the PointCloud."""
+    """Drop non-finite points, enforce ``min_points``, scale, and build the PointCloud.
+
+    Takes ownership of ``points`` (a float64 array is scaled in place): the readers hand over
+    arrays of their own, and a large scan is not copied again (no copy at all when every point is
+    finite and the scale is 1).
+    """
     points = np.asarray(points, np.float64)
     n_total = len(points)
     keep = np.all(np.isfinite(points), axis=1)
@@ -96,7 +101,11 @@ def _finish(
     if colors is not None:
         colors = _colors01(np.asarray(colors)[keep], path)
     attrs = {k: np.asarray(v)[keep].astype(np.int64) for k, v in (attributes or {}).items()}
-    return PointCloud(points=points[keep] * units_scale, normals=normals, colors=colors, attributes=attrs, source_file=str(path))
+    if n_bad:
+        points = points[keep]
+    if units_scale != 1.0:
+        points *= units_scale
+    return PointCloud(points=points, normals=normals, colors=colors, attributes=attrs, source_file=str(path))
 
 
 # ----------------------------------------------------------------------------------------- readers

@@ -1,7 +1,8 @@
 """The files stages hand to each other (the output keys every stage agrees on).
 
 * ``"cloud"`` — a point cloud NPZ (:func:`write_cloud` / :func:`read_cloud`) in the scan frame:
-  ``points`` (N, 3) float64, optional ``normals`` / ``colors`` (N, 3) float32, one ``attr.<name>``
+  ``points`` (N, 3) float32 when that holds every coordinate exactly (a float32 scan: half the
+  bytes), else float64; read back as float64. Optional ``normals`` / ``colors`` (N, 3) float32, one ``attr.<name>``
   (N,) int64 array per integer attribute, ``units`` and ``source_file`` as 0-d strings.
 * ``"objects"`` — ``objects.json`` (:class:`ObjectEntry` list): per object its instance id, its
   points file (scan frame; path relative to the item folder) and, once canonicalised,
@@ -34,7 +35,7 @@ RESULTS_FORMAT = "scan2cad-object-results/1"
 
 def write_cloud(path: PathLike, cloud: PointCloud) -> Path:
     """Write ``cloud`` to an NPZ file atomically (see the module docstring for the keys)."""
-    arrays: Dict[str, np.ndarray] = {"points": cloud.points}
+    arrays: Dict[str, np.ndarray] = {"points": compact_points(cloud.points)}
     if cloud.normals is not None:
         arrays["normals"] = cloud.normals
     if cloud.colors is not None:
@@ -46,6 +47,13 @@ def write_cloud(path: PathLike, cloud: PointCloud) -> Path:
     with atomic_path(path, suffix=".npz") as tmp:
         write_npz_reproducible(tmp, arrays)
     return Path(path)
+
+
+def compact_points(points: np.ndarray) -> np.ndarray:
+    """``points`` (N, 3) as float32 when the conversion is exact, else unchanged (float64)."""
+    with np.errstate(over="ignore"):  # beyond float32's range: inf, which is not equal, so float64 stays
+        p32 = points.astype(np.float32)
+    return p32 if np.array_equal(p32, points) else points
 
 
 def write_npz_reproducible(path: PathLike, arrays: Dict[str, np.ndarray]) -> None:

@@ -1,0 +1,56 @@
+"""Stage ``read`` keeps a float32 scan compact: its ``cloud.npz`` stores float32 points when that is
+exact (half the bytes of float64), and every coordinate reads back unchanged."""
+from __future__ import annotations
+
+import zipfile
+
+import numpy as np
+from pipeline_test_stages import write_pipeline
+
+from scan2cad_jrd.io.atomic import write_bytes_atomic
+from scan2cad_jrd.io.points import write_points
+from scan2cad_jrd.pipeline.artifacts import compact_points, read_cloud, write_cloud
+from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
+from scan2cad_jrd.structures import PointCloud
+
+
+def _float32_ply(path, points):
+    header = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(points)}\nproperty float x\n"
+              "property float y\nproperty float z\nend_header\n").encode("ascii")
+    write_bytes_atomic(path, header + np.ascontiguousarray(points, "<f4").tobytes())
+
+
+def _stored_dtype(npz_path):
+    with np.load(npz_path, allow_pickle=False) as z:
+        return z["points"].dtype
+
+
+def test_read_stage_stores_a_float32_scan_as_float32(tmp_path):
+    rng = np.random.default_rng(0)
+    pts32 = (rng.random((20000, 3)) * [4.0, 3.0, 2.5]).astype(np.float32)
+    _float32_ply(tmp_path / "scans" / "f32.ply", pts32)
+    pts64 = rng.random((20000, 3)) * [4.0, 3.0, 2.5]  # not representable in float32
+    write_points(tmp_path / "scans" / "f64.ply", PointCloud(pts64))
+    res = run_batch([tmp_path / "scans"], tmp_path / "out", pipeline=write_pipeline(tmp_path / "p.toml", ["read"]),
+                    options=RunOptions(progress=False, write_index=False))
+    assert res.ok, [s.error for s in res.statuses]
+    f32 = tmp_path / "out" / "f32" / "01_read" / "cloud.npz"
+    f64 = tmp_path / "out" / "f64" / "01_read" / "cloud.npz"
+    assert _stored_dtype(f32) == np.float32 and _stored_dtype(f64) == np.float64
+    with zipfile.ZipFile(f32) as zf:
+        assert zf.getinfo("points.npy").file_size < 20000 * 3 * 4 + 200  # 12 bytes a point, not 24
+    back32, back64 = read_cloud(f32), read_cloud(f64)
+    assert back32.points.dtype == np.float64 and np.array_equal(back32.points, pts32.astype(np.float64))
+    assert np.array_equal(back64.points, pts64)
+
+
+def test_compact_points_only_when_exact(tmp_path):
+    exact = np.array([[0.5, -0.25, 1e-3]], np.float32).astype(np.float64)
+    assert compact_points(exact).dtype == np.float32
+    inexact = np.array([[0.1, 0.2, 0.3]])
+    assert compact_points(inexact) is inexact
+    big = np.array([[1e300, 0.0, 0.0]])  # overflows float32: kept as float64
+    assert compact_points(big).dtype == np.float64
+    path = write_cloud(tmp_path / "c.npz", PointCloud(exact, attributes={"instance": np.array([4])}))
+    back = read_cloud(path)
+    assert np.array_equal(back.points, exact) and back.attributes["instance"].tolist() == [4]
