@@ -151,6 +151,19 @@ def _load_scene(path: Path):
     return scene, order
 
 
+def _check_geometry(node, geom, path: Path) -> None:
+    """InputError unless ``geom`` has (V, 3) vertices and (F, 3) faces inside them (a corrupt file
+    can give trimesh 2-column vertices or faces naming vertices that are not there)."""
+    v, f = np.asarray(geom.vertices), np.asarray(geom.faces)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise InputError(f"part {node!r} has vertices of shape {v.shape}, expected (V, 3)", path)
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise InputError(f"part {node!r} has faces of shape {f.shape}, expected (F, 3)", path)
+    if f.min() < 0 or f.max() >= len(v):
+        raise InputError(f"part {node!r} has faces naming vertex {int(f.max())} (or a negative one) of "
+                         f"{len(v)} vertices", path)
+
+
 def read_trimesh_parts(path: PathLike, *, up_axis: str = "z", units_scale: float = 1.0) -> List[Tuple[str, Any]]:
     """Read a mesh file as ``(name, trimesh.Trimesh)`` pairs in the project frame, visuals kept.
 
@@ -177,6 +190,7 @@ def read_trimesh_parts(path: PathLike, *, up_axis: str = "z", units_scale: float
         if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
             skipped.append(f"{node} ({type(geom).__name__})")
             continue
+        _check_geometry(node, geom, p)
         geom = geom.copy()
         if suffix == ".stl":
             geom.merge_vertices()  # STL stores each triangle's corners separately

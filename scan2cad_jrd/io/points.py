@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import re
-import zipfile
+import warnings
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
@@ -83,6 +83,8 @@ def _finish(
     finite and the scale is 1).
     """
     points = np.asarray(points, np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise InputError(f"bad point data: coordinates of shape {points.shape}, expected (N, 3)", path)
     n_total = len(points)
     keep = np.all(np.isfinite(points), axis=1)
     n_bad = int(n_total - keep.sum())
@@ -105,7 +107,10 @@ def _finish(
         points = points[keep]
     if units_scale != 1.0:
         points *= units_scale
-    return PointCloud(points=points, normals=normals, colors=colors, attributes=attrs, source_file=str(path))
+    try:
+        return PointCloud(points=points, normals=normals, colors=colors, attributes=attrs, source_file=str(path))
+    except ValueError as e:  # shapes a corrupt file can give (e.g. 2-column mesh vertices)
+        raise InputError(f"bad point data ({e})", path) from e
 
 
 # ----------------------------------------------------------------------------------------- readers
@@ -137,7 +142,8 @@ def _read_open3d(path: Path) -> Tuple[np.ndarray, Optional[np.ndarray], Optional
         raise InputError(
             f"corrupt or truncated {suffix[1:].upper()}: the header declares {expected} points, {got} could be read", path
         )
-    pts = pc.point["positions"].numpy().astype(np.float64)
+    with np.errstate(invalid="ignore"):  # non-finite coordinates are dropped (and counted) later
+        pts = pc.point["positions"].numpy().astype(np.float64)
     normals = pc.point["normals"].numpy() if "normals" in fields else None
     colors = pc.point["colors"].numpy() if "colors" in fields else None
     attrs: Dict[str, np.ndarray] = {}
@@ -171,7 +177,7 @@ def _read_npz(path: Path):
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, ValueError, EOFError, OSError) as e:
+    except Exception as e:  # zipfile, zlib, struct and NumPy format errors of many types on corrupt files
         raise InputError(f"corrupt .npz ({type(e).__name__}: {e})", path) from e
     if "points" not in data:
         raise InputError(f"an .npz point file needs a 'points' array; it has {sorted(data)}", path)
@@ -242,7 +248,9 @@ def _read_text(path: Path):
                 continue
             break
     try:
-        arr = np.loadtxt(path, delimiter=delim, comments=("#", "//"), skiprows=skip, ndmin=2, dtype=np.float64)
+        with warnings.catch_warnings():  # an empty body warns; it is reported as an InputError below
+            warnings.simplefilter("ignore", UserWarning)
+            arr = np.loadtxt(path, delimiter=delim, comments=("#", "//"), skiprows=skip, ndmin=2, dtype=np.float64)
     except ValueError as e:
         raise InputError(f"corrupt text point file ({e})", path) from e
     if arr.size == 0:
@@ -274,7 +282,7 @@ def _read_text(path: Path):
         if name in used or not named:
             continue
         v = arr[:, i]
-        if np.all(np.isfinite(v)) and np.all(v == np.round(v)):
+        if np.all(np.isfinite(v)) and np.all(v == np.round(v)) and np.all(np.abs(v) <= 2**53):
             attrs[name] = v.astype(np.int64)
         else:
             log.debug("%s: ignored non-integer column %r", path, name)

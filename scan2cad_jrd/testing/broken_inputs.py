@@ -231,7 +231,9 @@ def make_corpus(folder: PathLike, seed: int = 0, unwritable_dir: Optional[PathLi
 
     def run_case(kind: str, inputs: Sequence[PathLike], note: str, expect: str = EXPECT_ERROR,
                  extra: Sequence[str] = (), names: Optional[Sequence[str]] = None) -> None:
-        names = tuple(names) if names is not None else tuple(Path(p).name for p in inputs)
+        if names is None:  # the file's name, or the item's (the file's stem) in an item failure
+            names = [x for p in inputs for x in (Path(p).name, Path(p).stem)]
+        names = tuple(dict.fromkeys(names))
         cases.append(BrokenCase(kind, ("run", *map(str, inputs), "-o", out(kind), *extra), names, expect, note))
 
     def bad_file(kind: str, data: bytes, suffix: str, note: str, expect: str = EXPECT_ERROR) -> Path:

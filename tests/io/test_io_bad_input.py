@@ -179,3 +179,11 @@ def test_garbage_text_points(tmp_path):
     _raises(read_points, tmp_path / "g.xyz", "corrupt text")
     (tmp_path / "two.xyz").write_text("1 2\n3 4\n")
     _raises(read_points, tmp_path / "two.xyz", "at least 3 columns")
+
+
+def test_text_column_beyond_int64_is_not_a_garbage_attribute(tmp_path):
+    path = tmp_path / "labels.xyz"
+    path.write_text("# x y z label\n0 0 0 1e30\n1 1 1 2\n")
+    cloud = read_points(path)
+    assert "label" not in cloud.attributes  # 1e30 is no integer label (it used to become -2**63)
+    assert len(cloud) == 2
