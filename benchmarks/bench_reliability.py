@@ -60,7 +60,6 @@ from scan2cad_jrd.errors import InputError  # noqa: E402
 from scan2cad_jrd.io.atomic import write_bytes_atomic, write_text_atomic  # noqa: E402
 from scan2cad_jrd.io.points import write_points  # noqa: E402
 from scan2cad_jrd.pipeline.runner import run_lock  # noqa: E402
-from scan2cad_jrd.testing.broken_inputs import make_corpus  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "reliability.md"
 CASE_TIMEOUT = 240.0
@@ -102,10 +101,13 @@ def _cli(argv: Sequence[str]) -> List[str]:
 
 
 def _run(cmd: Sequence[str], env: Dict[str, str], timeout: float) -> dict:
-    """Run ``cmd`` in its own process group: rc, output, seconds, peak RSS (MiB), timed_out."""
+    """Run ``cmd`` in its own process group: rc, output, seconds, peak RSS (MiB), timed_out.
+
+    The working folder is the checkout in ``env`` (``python -m`` puts it first on ``sys.path``)."""
     t0 = time.perf_counter()
     with tempfile.TemporaryFile() as log:
-        proc = subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        proc = subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                                cwd=env["SCAN2CAD_BENCH_CODE"])
         deadline = t0 + timeout
         status = rusage = None
         while status is None:
@@ -170,6 +172,9 @@ def _first_error(out: str) -> str:
 
 
 def bench_corpus(work: Path, code: Path, stride: int) -> dict:
+    # Imported here: with --baseline-code, children of this script run checkouts without this module.
+    from scan2cad_jrd.testing.broken_inputs import make_corpus
+
     folder = work / "corpus"
     if folder.exists():
         shutil.rmtree(folder)
@@ -275,7 +280,7 @@ def _make_small_scans(folder: Path, n: int) -> List[str]:
         name = f"room_{seed:02d}"
         path = folder / f"{name}.ply"
         if not path.is_file():
-            write_points(path, synthetic_room_scan(seed, n_objects=2, n_views=2).cloud)
+            write_points(path, synthetic_room_scan(seed, n_objects=2, n_views=3).cloud)
         names.append(name)
     return names
 
@@ -305,7 +310,7 @@ def bench_kill(work: Path, code: Path, n_items: int, n_kills: int, seed: int = 0
             moment = float(rng.uniform(0.3, max(duration, 0.5)))
             t0 = time.perf_counter()
             proc = subprocess.Popen(run(out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
-                                    start_new_session=True)
+                                    start_new_session=True, cwd=env["SCAN2CAD_BENCH_CODE"])
             try:
                 proc.wait(timeout=moment)
                 finished_early += 1  # it ended before the moment: the next kill gets its (shorter) duration
@@ -454,7 +459,7 @@ def report(args, corpus, locks, kill, bigs, wall: float, load0: float) -> str:
         L.append("")
     if kill:
         L += ["## Kill -9 mid-batch", "",
-              f"{kill['items']} generated rooms (2 views of a 320x240 sensor, 2 pieces of furniture each), "
+              f"{kill['items']} generated rooms (3 views of a 320x240 sensor, 2 pieces of furniture each), "
               f"reference run {kill['reference_seconds']:.0f} s (exit {kill['reference_rc']}, "
               f"{kill['reference_files']} deliverable files: per item `result.json`, `previews.json`, the export and "
               "report stage files, and the presence of `status.json`). Chains of runs into fresh folders, each run "

@@ -221,6 +221,7 @@ def make_corpus(folder: PathLike, seed: int = 0, unwritable_dir: Optional[PathLi
     folder = Path(folder)
     inp = folder / "inputs"
     inp.mkdir(parents=True, exist_ok=True)
+    (folder / "out").mkdir(exist_ok=True)
     valid = valid if valid is not None else write_valid_files(folder / "valid", seed)
     rng = np.random.default_rng(seed)
     cases: List[BrokenCase] = []
@@ -239,7 +240,11 @@ def make_corpus(folder: PathLike, seed: int = 0, unwritable_dir: Optional[PathLi
     def bad_file(kind: str, data: bytes, suffix: str, note: str, expect: str = EXPECT_ERROR) -> Path:
         path = inp / f"bad_{kind}{suffix}"
         write_bytes_atomic(path, data)
-        run_case(kind, [path], note, expect)
+        if suffix == ".glb":  # `scan2cad run` takes no GLB scans; CAD models are read by `db build`
+            cases.append(BrokenCase(kind, ("db", "build", str(path), "-o", out(kind) + ".h5"),
+                                    (path.name, path.stem), expect, note + " (`scan2cad db build`)"))
+        else:
+            run_case(kind, [path], note, expect)
         return path
 
     def derived(kind: str, base: str, fn: Callable[[bytes], bytes], note: str, expect: str = EXPECT_ERROR,
