@@ -54,3 +54,15 @@ def test_compact_points_only_when_exact(tmp_path):
     path = write_cloud(tmp_path / "c.npz", PointCloud(exact, attributes={"instance": np.array([4])}))
     back = read_cloud(path)
     assert np.array_equal(back.points, exact) and back.attributes["instance"].tolist() == [4]
+
+
+def test_read_stage_summary_of_coordinates_near_the_float64_limit(tmp_path):
+    """A file read with the wrong byte order gives finite coordinates near 1e308; rounding them for
+    the stage summary used to overflow to inf, which failed the stage as 'not JSON-serialisable'."""
+    pts = np.array([[1e307, -1e308, 0.5], [2.0, 3.0, 1.7e308], [0.0, 0.0, 0.0]])
+    write_points(tmp_path / "scans" / "huge.ply", PointCloud(pts))
+    res = run_batch([tmp_path / "scans"], tmp_path / "out", pipeline=write_pipeline(tmp_path / "p.toml", ["read"]),
+                    options=RunOptions(progress=False, write_index=False))
+    assert res.ok, res.statuses[0].error
+    summary = res.statuses[0].stages[0].summary
+    assert summary["bbox_min"] == [0.0, -1e308, 0.0] and summary["bbox_max"] == [1e307, 3.0, 1.7e308]

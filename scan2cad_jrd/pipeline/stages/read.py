@@ -49,9 +49,14 @@ def _read(path: Path, config: ReadConfig) -> PointCloud:
                      up_axis=config.up_axis, min_points=config.min_points, units_scale=config.units_scale)
 
 
+def _rounded(values: np.ndarray) -> list:
+    """Floats rounded to 6 decimals (Python's round: ``ndarray.round`` overflows to inf near 1e303)."""
+    return [round(float(v), 6) for v in values]
+
+
 def _cloud_summary(cloud: PointCloud) -> Dict[str, object]:
-    return {"n_points": len(cloud), "bbox_min": cloud.points.min(0).round(6).tolist(),
-            "bbox_max": cloud.points.max(0).round(6).tolist(), "has_colors": cloud.colors is not None,
+    return {"n_points": len(cloud), "bbox_min": _rounded(cloud.points.min(0)),
+            "bbox_max": _rounded(cloud.points.max(0)), "has_colors": cloud.colors is not None,
             "attributes": sorted(cloud.attributes), "units": cloud.units}
 
 
