@@ -4,7 +4,7 @@ middle of a batch, and a 20M-point scan; prints the numbers and writes benchmark
 
     .venv/bin/python benchmarks/bench_reliability.py [--quick] [--parts corpus,lock,kill,big]
         [--lock-trials 1000] [--kills 20] [--items 10] [--big-points 20000000]
-        [--baseline-code DIR] [--work DIR]
+        [--baseline-code DIR] [--work DIR [--reuse]]
 
 1. corpus: every case of :func:`scan2cad_jrd.testing.broken_inputs.make_corpus` (truncated, flipped
    and mis-headed PLY/PCD/OBJ/GLB/STL/OFF/NPZ/NPY/XYZ files, NaN/inf/huge/degenerate points, wrong
@@ -31,7 +31,8 @@ middle of a batch, and a 20M-point scan; prints the numbers and writes benchmark
    ``PYTHONPATH``, side by side, for before/after figures.
 
 ``--quick`` is a smoke run: every 4th corpus case, 100 lock trials, 3 kills of a 3-item batch, a
-2M-point scan. The dev machine has 2 CPU cores shared with other work (the load average is recorded).
+2M-point scan. Each part's raw results go to ``--work``/results_<part>.json; ``--reuse`` takes the
+parts not named in ``--parts`` from there (e.g. rerun only ``--parts big``). The dev machine has 2 CPU cores shared with other work (the load average is recorded).
 """
 from __future__ import annotations
 
@@ -357,11 +358,15 @@ def make_big_scan(path: Path, n_points: int, seed: int = 0) -> dict:
 
 def bench_big(work: Path, code: Path, n_points: int) -> dict:
     scan = work / f"big_{n_points}.ply"
-    info = {}
     if not scan.is_file():
-        t = time.perf_counter()
-        info = make_big_scan(scan, n_points)
-        print(f"  generated {n_points:,} points from {info['views']} views in {time.perf_counter() - t:.0f} s", flush=True)
+        # In a child process: a fork inherits the parent's resident set as its starting peak (Linux
+        # keeps it across exec), so a parent that grew to generate the scan would inflate ru_maxrss.
+        res = _run([sys.executable, str(Path(__file__).resolve()), "--child-make-big", str(n_points), "--work",
+                    str(scan)], _env(ROOT), 3600)
+        if res["rc"] != 0:
+            raise RuntimeError(f"generating the big scan failed: {res['out'][-2000:]}")
+        print(f"  generated {n_points:,} points in {res['seconds']:.0f} s: {res['out'].strip().splitlines()[-1]}",
+              flush=True)
     out = work / f"big_out_{abs(hash(str(code))) % 10**6}"
     if out.exists():
         shutil.rmtree(out)
@@ -395,7 +400,8 @@ def report(args, corpus, locks, kill, bigs, wall: float, load0: float) -> str:
          f"Command: `{' '.join(['bench_reliability.py'] + sys.argv[1:])}` ({wall / 60:.0f} min in all)", "",
          "The figures at the goals need the reliability fixes of issue 19 in `cli/`, `pipeline/runner.py` "
          "(the run lock), `pipeline/items.py`, `frontend/denoise.py`, `frontend/units.py` and `export/`, made on "
-         "another branch; this file is rerun once they are merged.", "",
+         "another branch; this file is rerun once they are merged. This branch changes the segment and read "
+         "stages (large scans) and the point/mesh readers, not the run lock: the two lock rows differ by chance.", "",
          "## Figures", "", "| measure | value | goal |", "|---|---:|---|"]
     if corpus:
         rows = corpus["rows"]
@@ -481,7 +487,9 @@ def report(args, corpus, locks, kill, bigs, wall: float, load0: float) -> str:
               f"A generated room (5 pieces of furniture, 4.5 x 5.5 m) scanned from many views of a 1280x960 depth "
               f"sensor, cut to {bigs[0][1]['points']:,} points and written as a {bigs[0][1]['input_mb']:.0f} MB float32 "
               "PLY, through `scan2cad run SCAN -o OUT -q` (bundled model, serial). Peak memory is the process's "
-              "maximum resident set (`os.wait4`).", "",
+              "maximum resident set (`os.wait4`; the scan is generated in another child, so the benchmark process "
+              "that forks the run stays small: Linux counts a forked child's inherited resident set in its peak). "
+              "Time and memory of the other stages (denoise above all) are not this branch's change.", "",
               "| code | exit | wall s | peak RSS GiB | read stage cloud.npz MB | load at start | " +
               " | ".join(n for n, _ in bigs[0][1]["stages"]) + " |",
               "|---|---:|---:|---:|---:|---:|" + "---:|" * len(bigs[0][1]["stages"])]
@@ -509,10 +517,16 @@ def main() -> None:
                     help="another checkout (its repository root) to run the lock race and the big scan with too")
     ap.add_argument("--work", type=Path, default=None, help="scratch folder (default: a temporary one)")
     ap.add_argument("--quick", action="store_true", help="every 4th case, 100 lock trials, 3 kills of 3 items, 2M points")
+    ap.add_argument("--reuse", action="store_true",
+                    help="take the parts not in --parts from the last run's results in --work (results_<part>.json)")
     ap.add_argument("--child-lock", type=int, default=0, help=argparse.SUPPRESS)
+    ap.add_argument("--child-make-big", type=int, default=0, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child_lock:
         print(json.dumps(lock_race(args.work, args.child_lock)))
+        return
+    if args.child_make_big:
+        print(json.dumps(make_big_scan(args.work, args.child_make_big)))
         return
     args.stride = 1
     if args.quick:
@@ -525,6 +539,13 @@ def main() -> None:
     t0, load0 = time.perf_counter(), _load()
     corpus = kill = None
     locks, bigs = [], []
+    if args.reuse:
+        cached = {p: json.loads((work / f"results_{p}.json").read_text()) for p in ("corpus", "lock", "kill", "big")
+                  if p not in parts and (work / f"results_{p}.json").is_file()}
+        corpus, kill = cached.get("corpus"), cached.get("kill")
+        locks, bigs = [tuple(x) for x in cached.get("lock", [])], [tuple(x) for x in cached.get("big", [])]
+        if cached:
+            print(f"reusing the last results of: {', '.join(sorted(cached))}", flush=True)
     if "corpus" in parts:
         print("bad-input corpus:", flush=True)
         corpus = bench_corpus(work, ROOT, args.stride)
@@ -542,6 +563,9 @@ def main() -> None:
             bigs.append((label, bench_big(work, code, args.big_points)))
             b = bigs[-1][1]
             print(f"  rc {b['rc']}, {b['seconds']:.0f} s, peak {b['peak_mib']:.0f} MiB, stages {b['stages']}", flush=True)
+    for name, value in (("corpus", corpus), ("lock", locks), ("kill", kill), ("big", bigs)):
+        if name in parts:
+            write_text_atomic(work / f"results_{name}.json", json.dumps(value))
     text = report(args, corpus, locks, kill, bigs, time.perf_counter() - t0, load0)
     write_text_atomic(RESULTS, text)
     print(text)
