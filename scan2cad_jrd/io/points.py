@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 import re
-import zipfile
+import warnings
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
@@ -96,9 +96,16 @@ def _finish(
     min_points: int,
     units_scale: float,
 ) -> PointCloud:
-    """Drop non-finite points, enforce ``min_points``, scale, and build the PointCloud."""
+    """Drop non-finite points, enforce ``min_points``, scale, and build the PointCloud.
+
+    Takes ownership of ``points`` (a float64 array is scaled in place): the readers hand over
+    arrays of their own, and a large scan is not copied again (no copy at all when every point is
+    finite and the scale is 1).
+    """
     stored = np.asarray(points).dtype
     points = np.asarray(points, np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise InputError(f"bad point data: coordinates of shape {points.shape}, expected (N, 3)", path)
     n_total = len(points)
     keep = np.all(np.isfinite(points), axis=1)
     n_bad = int(n_total - keep.sum())
@@ -117,9 +124,16 @@ def _finish(
     if colors is not None:
         colors = _colors01(np.asarray(colors)[keep], path)
     attrs = {k: np.asarray(v)[keep].astype(np.int64) for k, v in (attributes or {}).items()}
+    if n_bad:
+        points = points[keep]
     if stored == np.float32:
-        _warn_float32_precision(path, points[keep])
-    return PointCloud(points=points[keep] * units_scale, normals=normals, colors=colors, attributes=attrs, source_file=str(path))
+        _warn_float32_precision(path, points)
+    if units_scale != 1.0:
+        points *= units_scale
+    try:
+        return PointCloud(points=points, normals=normals, colors=colors, attributes=attrs, source_file=str(path))
+    except ValueError as e:  # shapes a corrupt file can give (e.g. 2-column mesh vertices)
+        raise InputError(f"bad point data ({e})", path) from e
 
 
 # ----------------------------------------------------------------------------------------- readers
@@ -185,7 +199,7 @@ def _read_npz(path: Path):
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, ValueError, EOFError, OSError) as e:
+    except Exception as e:  # zipfile, zlib, struct and NumPy format errors of many types on corrupt files
         raise InputError(f"corrupt .npz ({type(e).__name__}: {e})", path) from e
     if "points" not in data:
         raise InputError(f"an .npz point file needs a 'points' array; it has {sorted(data)}", path)
@@ -256,7 +270,9 @@ def _read_text(path: Path):
                 continue
             break
     try:
-        arr = np.loadtxt(path, delimiter=delim, comments=("#", "//"), skiprows=skip, ndmin=2, dtype=np.float64)
+        with warnings.catch_warnings():  # an empty body warns; it is reported as an InputError below
+            warnings.simplefilter("ignore", UserWarning)
+            arr = np.loadtxt(path, delimiter=delim, comments=("#", "//"), skiprows=skip, ndmin=2, dtype=np.float64)
     except ValueError as e:
         raise InputError(f"corrupt text point file ({e})", path) from e
     if arr.size == 0:
@@ -288,7 +304,7 @@ def _read_text(path: Path):
         if name in used or not named:
             continue
         v = arr[:, i]
-        if np.all(np.isfinite(v)) and np.all(v == np.round(v)):
+        if np.all(np.isfinite(v)) and np.all(v == np.round(v)) and np.all(np.abs(v) <= 2**53):
             attrs[name] = v.astype(np.int64)
         else:
             log.debug("%s: ignored non-integer column %r", path, name)

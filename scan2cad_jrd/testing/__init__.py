@@ -10,6 +10,7 @@ built on scan2cad_jrd) imports, instead of helper modules put on ``sys.path``.
 * :mod:`.pcd` — organised PCD files written by hand (ascii, binary, binary_compressed).
 * :mod:`.photo_sets` — rendered photo sets of a textured room with their exact cameras.
 * :mod:`.tiny_model` — a small, briefly trained JointModel standing in for the bundled model.
+* :mod:`.broken_inputs` — byte mutations (truncate, flip, header edits) and the bad-input corpus.
 
 Import the submodules themselves; this package imports none of them, so importing one does not load
 the others' dependencies.
