@@ -19,7 +19,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from scan2cad_jrd.database.proximity import Probes, boxes_within, near_pairs
+from scan2cad_jrd.database.proximity import Probes, near_pairs
 from scan2cad_jrd.structures.cad_source import PartMesh
 
 
@@ -50,13 +50,11 @@ class Contacts(NamedTuple):
 def find_contacts(parts: Sequence[PartMesh], probes: Probes, *, tolerance: float) -> Contacts:
     """Contact graph of ``parts`` from their ``probes`` (see :func:`proximity.make_probes`).
 
-    Part boxes grown by ``tolerance`` prefilter the pairs; for the rest, probes of either part within
-    ``tolerance`` of the other's surface form the near-contact region; its midpoint centroid is the joint.
+    Probes of either part within ``tolerance`` of the other's surface form the near-contact region
+    (found with one index over all probes: each part is measured only against the probes inside its
+    box grown by ``tolerance``); its midpoint centroid is the joint.
     """
-    lo = np.stack([m.vertices.min(0) for m in parts])
-    hi = np.stack([m.vertices.max(0) for m in parts])
-    cand = boxes_within(lo, hi, tolerance)
-    near = near_pairs(parts, probes, cand, tolerance)
+    near = near_pairs(parts, probes, tolerance)
     if len(near.probe) == 0:
         return Contacts(np.zeros((0, 2), np.int64), np.zeros((0, 3)), np.zeros(0))
     a = probes.owner[near.probe]

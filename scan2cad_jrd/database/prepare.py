@@ -19,7 +19,7 @@ import numpy as np
 from scan2cad_jrd.database.contacts import contact_constraints, find_contacts, nullspace_projection
 from scan2cad_jrd.database.geometry import part_boxes, sample_parts
 from scan2cad_jrd.database.ingest import IngestConfig
-from scan2cad_jrd.database.proximity import box_gaps, make_probes, part_areas
+from scan2cad_jrd.database.proximity import box_gaps, boxes_within, make_probes, part_areas, part_bounds
 from scan2cad_jrd.database.record import SourceRecord
 from scan2cad_jrd.database.segment import merge_small_and_excess, segment_mesh, submesh
 from scan2cad_jrd.database.symmetry import check_x_symmetry
@@ -82,15 +82,23 @@ def _clean(parts: List[PartMesh], notes: _Decisions) -> List[PartMesh]:
 
 def _drop_far(parts: List[PartMesh], limit: float, notes: _Decisions) -> List[PartMesh]:
     """Drop parts whose box is farther than ``limit`` from every other part's box (a lower bound of
-    the surface distance, so a part inside another's box is never far); keeps at least the largest."""
-    d = box_gaps(np.stack([m.vertices.min(0) for m in parts]), np.stack([m.vertices.max(0) for m in parts]))
-    np.fill_diagonal(d, np.inf)
-    nearest = d.min(axis=1)
-    far = nearest > limit
+    the surface distance, so a part inside another's box is never far); keeps at least the largest.
+
+    Only the box pairs within ``limit`` on every axis (sort and sweep) are measured, not all pairs.
+    """
+    lo, hi = part_bounds(parts)
+    pairs = boxes_within(lo, hi, limit)
+    sep = np.maximum(lo[pairs[:, 0]] - hi[pairs[:, 1]], lo[pairs[:, 1]] - hi[pairs[:, 0]])
+    close = pairs[np.linalg.norm(np.clip(sep, 0.0, None), axis=1) <= limit]
+    far = np.ones(len(parts), bool)
+    far[close.reshape(-1)] = False
     if far.all():
         far[np.argmax(part_areas(parts))] = False
-    for i in np.flatnonzero(far):
-        notes.note(f"dropped part {parts[i].name!r}: {nearest[i]:.4g} from every other part (limit {limit:.4g})",
+    rows = np.flatnonzero(far)
+    gaps = box_gaps(lo, hi, rows)
+    gaps[np.arange(len(rows)), rows] = np.inf
+    for i, nearest in zip(rows, gaps.min(axis=1) if len(rows) else []):
+        notes.note(f"dropped part {parts[i].name!r}: {nearest:.4g} from every other part (limit {limit:.4g})",
                    logging.WARNING)
     return [m for m, f in zip(parts, far) if not f]
 

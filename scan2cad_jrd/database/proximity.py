@@ -1,19 +1,33 @@
-"""Point-to-surface proximity between the parts of one model (Open3D ray-casting scenes).
+"""Point-to-surface proximity between the parts of one model.
 
-Every part gets a set of *probe points* (area-weighted surface samples plus its vertices) and an
-Open3D :class:`RaycastingScene` holding its triangles. The exact point-to-triangle distance from
-another part's probes to a part's surface then gives part-to-part distances (for merging small
-components, the far-part policy) and the near-contact regions (for the contact graph), without the
-sampling-spacing error a point-to-point search would add.
+Every part gets a set of *probe points* (area-weighted surface samples plus its vertices). The exact
+point-to-triangle distance from one part's probes to another part's surface gives part-to-part
+distances (for merging small components, the far-part policy) and the near-contact regions (for the
+contact graph), without the sampling-spacing error a point-to-point search would add.
+
+The work is local. One index over all probes (their coordinates sorted along each axis, built once)
+finds for every part the probes of the other parts inside its box grown by the search radius, and
+only those are measured against the part's surface (an Open3D ``RaycastingScene`` holding just that
+part's triangles). The cost is the number of (probe, nearby part) pairs, near-linear in the mesh size
+when parts are local, instead of parts x probes. Pairs farther apart than the radius are absent from
+:class:`PartDistances`; :func:`nearest_other_part` measures a group of parts against everything else
+exactly for the rare merge that needs a farther neighbour.
 """
 from __future__ import annotations
 
-from typing import List, NamedTuple, Sequence
+from typing import List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
+import trimesh
 
+from scan2cad_jrd.database.geometry import allocate_samples
 from scan2cad_jrd.deps import open3d
 from scan2cad_jrd.structures.cad_source import PartMesh
+
+# Candidate boxes of near_pairs (face_chunk_boxes): a part with up to WHOLE_PART_FACES faces is one
+# box, a larger one a box per run of FACE_CHUNK faces (tight boxes, more lookups).
+WHOLE_PART_FACES = 64
+FACE_CHUNK = 2
 
 
 class Probes(NamedTuple):
@@ -31,12 +45,26 @@ class NearPairs(NamedTuple):
 
     probe : (K,) int64 index into the probes; other : (K,) int64 the part they are near;
     closest : (K, 3) float64 closest point on ``other``; distance : (K,) float64.
+    Ordered by ``other``, then by ``probe``.
     """
 
     probe: np.ndarray
     other: np.ndarray
     closest: np.ndarray
     distance: np.ndarray
+
+
+class PartDistances(NamedTuple):
+    """Surface distances of the part pairs that come within ``radius``.
+
+    pairs : (K, 2) int64 parts ``i < j`` in lexicographic order; distance : (K,) float64 the smallest
+    distance from a probe of either part to the other's surface (exact for every pair whose distance
+    is at most ``radius``; pairs farther apart are absent); radius : the search radius.
+    """
+
+    pairs: np.ndarray
+    distance: np.ndarray
+    radius: float
 
 
 def part_areas(parts: Sequence[PartMesh]) -> np.ndarray:
@@ -49,6 +77,11 @@ def part_areas(parts: Sequence[PartMesh]) -> np.ndarray:
     return out
 
 
+def part_bounds(parts: Sequence[PartMesh]) -> Tuple[np.ndarray, np.ndarray]:
+    """``(lo, hi)``, each (P, 3) float64: the axis-aligned box of each part's vertices."""
+    return np.stack([m.vertices.min(0) for m in parts]), np.stack([m.vertices.max(0) for m in parts])
+
+
 def make_probes(
     parts: Sequence[PartMesh], *, n_samples: int = 1024, min_per_part: int = 32, max_vertices: int = 512, seed: int = 0
 ) -> Probes:
@@ -56,10 +89,6 @@ def make_probes(
     ``min_per_part`` each) plus up to ``max_vertices`` of the part's vertices (a random subset when
     it has more). Parts touch at corners and edges as often as across faces, so the vertices matter.
     """
-    import trimesh
-
-    from scan2cad_jrd.database.geometry import allocate_samples
-
     rng = np.random.default_rng(seed)
     counts = allocate_samples(part_areas(parts), max(n_samples, min_per_part * len(parts)), min_per_part)
     pts: List[np.ndarray] = []
@@ -76,69 +105,160 @@ def make_probes(
     return Probes(np.concatenate(pts), np.concatenate(own))
 
 
-def _closest(scene_parts: Sequence[PartMesh], query: np.ndarray):
-    """Yield ``(part index, closest points (Q, 3) float64)`` of ``query`` on each part's surface."""
+def _scene(vertices: np.ndarray, faces: np.ndarray):
+    """An Open3D ray-casting scene of one triangle mesh (float32 vertices, uint32 faces)."""
     o3d = open3d()
-    q = o3d.core.Tensor(np.ascontiguousarray(query, np.float32))
-    for i, m in enumerate(scene_parts):
-        scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(
-            o3d.core.Tensor(np.ascontiguousarray(m.vertices, np.float32)),
-            o3d.core.Tensor(np.ascontiguousarray(m.faces, np.uint32)),
-        )
-        yield i, scene.compute_closest_points(q)["points"].numpy().astype(np.float64)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(np.ascontiguousarray(vertices, np.float32)),
+        o3d.core.Tensor(np.ascontiguousarray(faces, np.uint32)),
+    )
+    return scene
 
 
-def part_distance_matrix(parts: Sequence[PartMesh], probes: Probes) -> np.ndarray:
-    """(P, P) float64 symmetric matrix of surface-to-surface distances (0 on the diagonal).
-
-    ``D[a, b]`` is the smallest distance from a probe of ``a`` to the surface of ``b`` (and of ``b``
-    to ``a``, whichever is smaller).
-    """
-    p = len(parts)
-    d = np.zeros((p, p))
-    if p < 2:
-        return d
-    for b, closest in _closest(parts, probes.points):
-        dist = np.linalg.norm(probes.points - closest, axis=1)
-        col = np.full(p, np.inf)
-        np.minimum.at(col, probes.owner, dist)
-        d[:, b] = col
-    d = np.minimum(d, d.T)
-    np.fill_diagonal(d, 0.0)
-    return d
-
-
-def near_pairs(parts: Sequence[PartMesh], probes: Probes, candidates: np.ndarray, radius: float) -> NearPairs:
-    """Probes of part ``a`` within ``radius`` of the surface of part ``b`` for every candidate pair.
-
-    candidates : (C, 2) int64 unordered part pairs to test (both directions are searched).
-    Only the probes inside ``b``'s bounding box grown by ``radius`` are queried against ``b``.
-    """
+def _closest_points(scene, query: np.ndarray):
+    """``(closest (Q, 3) float64, primitive id (Q,) int64)`` of ``query`` ((Q, 3)) on ``scene``."""
     o3d = open3d()
-    if len(candidates) == 0:
-        z = np.zeros(0, np.int64)
-        return NearPairs(z, z, np.zeros((0, 3)), np.zeros(0))
-    p = len(parts)
-    partner = np.zeros((p, p), bool)
-    partner[candidates[:, 0], candidates[:, 1]] = True
-    partner[candidates[:, 1], candidates[:, 0]] = True
-    out_probe, out_other, out_closest, out_dist = [], [], [], []
-    for b in np.flatnonzero(partner.any(axis=0)):
-        m = parts[b]
-        lo, hi = m.vertices.min(0) - radius, m.vertices.max(0) + radius
-        sel = partner[probes.owner, b] & np.all((probes.points >= lo) & (probes.points <= hi), axis=1)
-        idx = np.flatnonzero(sel)
-        if len(idx) == 0:
+    ans = scene.compute_closest_points(o3d.core.Tensor(np.ascontiguousarray(query, np.float32)))
+    return ans["points"].numpy().astype(np.float64), ans["primitive_ids"].numpy().astype(np.int64)
+
+
+def _concat(parts: Sequence[PartMesh], members: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vertices, faces and the part of each face of the parts listed in ``members`` as one mesh."""
+    offs = np.cumsum([0] + [len(parts[i].vertices) for i in members[:-1]])
+    v = np.concatenate([parts[i].vertices for i in members])
+    f = np.concatenate([parts[i].faces + o for i, o in zip(members, offs)])
+    face_part = np.repeat(members, [len(parts[i].faces) for i in members])
+    return v, f, face_part
+
+
+def _spread_bits(q: np.ndarray) -> np.ndarray:
+    """The low 21 bits of ``q`` (int64) moved to every third bit (the Morton interleave of one axis)."""
+    q = q.astype(np.uint64) & np.uint64(0x1FFFFF)
+    for shift, mask in ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF), (8, 0x100F00F00F00F00F),
+                        (4, 0x10C30C30C30C30C3), (2, 0x1249249249249249)):
+        q = (q | (q << np.uint64(shift))) & np.uint64(mask)
+    return q
+
+
+def _morton(points: np.ndarray, origin: np.ndarray, scale: float) -> np.ndarray:
+    """(N,) uint64 Morton code of ``points`` ((N, 3)) on the grid ``(p - origin) * scale`` (21 bits
+    per axis, clipped): monotone in every coordinate, so a point inside a box has its code between
+    the codes of the box's corners."""
+    q = np.clip(np.floor((points - origin) * scale), 0, 2**21 - 1).astype(np.int64)
+    return _spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << np.uint64(1)) | (_spread_bits(q[:, 2]) << np.uint64(2))
+
+
+def _grid_scale(points: np.ndarray) -> Tuple[np.ndarray, float]:
+    """Origin and scale of the Morton grid over the box of ``points``."""
+    span = float(np.max(np.ptp(points, axis=0))) if len(points) else 0.0
+    return points.min(0), ((2**21 - 1) / span if span > 0 else 1.0)
+
+
+class ProbeIndex:
+    """Probes sorted along each axis and along a Z-order (Morton) curve over their box.
+
+    A box query takes, of the four, the sorted range that holds the fewest candidates (binary
+    searches; a point inside a box has its coordinates, and its Morton code, between the corners')
+    and checks the coordinates of those; all boxes are answered together, in batches of at most
+    ``batch`` candidates.
+    """
+
+    def __init__(self, points: np.ndarray, batch: int = 1 << 20):
+        self.origin, self.scale = _grid_scale(points)
+        code = _morton(points, self.origin, self.scale)
+        self.order = np.stack([np.argsort(points[:, k], kind="stable") for k in range(3)]
+                              + [np.argsort(code, kind="stable")])  # (4, N)
+        self.sorted_points = points[self.order]  # (4, N, 3)
+        self.keys = np.stack([self.sorted_points[k, :, k] for k in range(3)])  # (3, N) float64
+        self.codes = code[self.order[3]]  # (N,) uint64
+        self.batch = batch
+
+    def hits(self, lo: np.ndarray, hi: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """``(box, point)``: (H,) int64 each, every point inside a box ``[lo, hi]`` ((B, 3) each)."""
+        start = [np.searchsorted(self.keys[k], lo[:, k], "left") for k in range(3)]
+        stop = [np.searchsorted(self.keys[k], hi[:, k], "right") for k in range(3)]
+        start.append(np.searchsorted(self.codes, _morton(lo, self.origin, self.scale), "left"))
+        stop.append(np.searchsorted(self.codes, _morton(hi, self.origin, self.scale), "right"))
+        start, stop = np.stack(start, 1), np.stack(stop, 1)  # (B, 4)
+        rows = np.arange(len(lo))
+        which = np.argmin(stop - start, axis=1)
+        start, count = start[rows, which], np.maximum(stop[rows, which] - start[rows, which], 0)
+        boxes = np.flatnonzero(count > 0)
+        boxes = boxes[np.argsort(which[boxes], kind="stable")]
+        # consecutive runs of boxes with at most `batch` candidates (a larger box alone)
+        total = np.cumsum(count[boxes])
+        cuts = [0]
+        while cuts[-1] < len(boxes):
+            done = total[cuts[-1] - 1] if cuts[-1] else 0
+            cuts.append(max(cuts[-1] + 1, int(np.searchsorted(total, done + self.batch, "right"))))
+        out_box, out_point = [], []
+        for s, e in zip(cuts[:-1], cuts[1:]):
+            b, c = boxes[s:e], count[boxes[s:e]]
+            box = np.repeat(b, c)
+            pos = np.arange(int(c.sum())) - np.repeat(np.cumsum(c) - c - start[b], c)
+            k = np.repeat(which[b], c)
+            pts = self.sorted_points[k, pos]
+            ok = np.all((pts >= lo[box]) & (pts <= hi[box]), axis=1)
+            out_box.append(box[ok])
+            out_point.append(self.order[k[ok], pos[ok]])
+        if not out_box:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return np.concatenate(out_box), np.concatenate(out_point)
+
+
+def face_chunk_boxes(
+    parts: Sequence[PartMesh], chunk: int = FACE_CHUNK, whole: int = WHOLE_PART_FACES
+) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Candidate boxes of every part: its own box when it has at most ``whole`` faces, else the boxes
+    of runs of ``chunk`` faces taken in Z-order of their centroids, so that a part spread out (merged
+    from many pieces, or an L- or ring-shaped frame) is covered tightly.
+
+    Returns ``(part, lo, hi)``: (C,) int64 the part of each box (ascending) and its (C, 3) corners.
+    """
+    own, lo, hi = [], [], []
+    for i, m in enumerate(parts):
+        if len(m.faces) == 0:
             continue
-        scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(
-            o3d.core.Tensor(np.ascontiguousarray(m.vertices, np.float32)),
-            o3d.core.Tensor(np.ascontiguousarray(m.faces, np.uint32)),
-        )
+        if len(m.faces) <= whole:
+            lo.append(m.vertices.min(0)[None])
+            hi.append(m.vertices.max(0)[None])
+            own.append(np.array([i], np.int64))
+            continue
+        tri = m.vertices[m.faces]
+        centroid = tri.mean(axis=1)
+        tri = tri[np.argsort(_morton(centroid, *_grid_scale(centroid)), kind="stable")]
+        starts = np.arange(0, len(tri), chunk)
+        lo.append(np.minimum.reduceat(tri.min(axis=1), starts))
+        hi.append(np.maximum.reduceat(tri.max(axis=1), starts))
+        own.append(np.full(len(starts), i, np.int64))
+    if not own:
+        return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3))
+    return np.concatenate(own), np.concatenate(lo), np.concatenate(hi)
+
+
+def near_pairs(parts: Sequence[PartMesh], probes: Probes, radius: float) -> NearPairs:
+    """Every probe within ``radius`` of the surface of a part other than its own, with that part.
+
+    A probe is measured against part ``b`` only when it lies inside the box of one of ``b``'s face
+    runs (:func:`face_chunk_boxes`) grown by ``radius``, a necessary condition; the boxes are looked
+    up in one sorted-axis index over all probes.
+    """
+    empty = NearPairs(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0))
+    if len(parts) < 2 or len(probes.points) == 0:
+        return empty
+    chunk_part, lo, hi = face_chunk_boxes(parts)
+    box, probe = ProbeIndex(probes.points).hits(lo - radius, hi + radius)
+    part = chunk_part[box]
+    n = len(probes.points)
+    key = np.unique((part * n + probe)[probes.owner[probe] != part])  # by part, then probe
+    part, probe = key // n, key % n
+    first = np.searchsorted(part, np.arange(len(parts) + 1))
+    out_probe, out_other, out_closest, out_dist = [], [], [], []
+    for b in np.flatnonzero(first[1:] > first[:-1]):
+        idx = probe[first[b]:first[b + 1]]
         q = probes.points[idx]
-        closest = scene.compute_closest_points(o3d.core.Tensor(q.astype(np.float32)))["points"].numpy()
-        closest = closest.astype(np.float64)
+        closest, _ = _closest_points(_scene(parts[b].vertices, parts[b].faces), q)
         dist = np.linalg.norm(q - closest, axis=1)
         keep = dist <= radius
         out_probe.append(idx[keep])
@@ -146,22 +266,107 @@ def near_pairs(parts: Sequence[PartMesh], probes: Probes, candidates: np.ndarray
         out_closest.append(closest[keep])
         out_dist.append(dist[keep])
     if not out_probe:
-        z = np.zeros(0, np.int64)
-        return NearPairs(z, z, np.zeros((0, 3)), np.zeros(0))
+        return empty
     return NearPairs(
         np.concatenate(out_probe), np.concatenate(out_other), np.concatenate(out_closest), np.concatenate(out_dist)
     )
 
 
+def near_part_distances(parts: Sequence[PartMesh], probes: Probes, radius: float) -> PartDistances:
+    """The surface distance of every part pair that comes within ``radius`` (see :class:`PartDistances`)."""
+    if not radius >= 0:
+        raise ValueError(f"radius must be >= 0, got {radius}")
+    near = near_pairs(parts, probes, radius)
+    p = len(parts)
+    a, b = probes.owner[near.probe], near.other
+    key = np.minimum(a, b) * p + np.maximum(a, b)
+    keys, inv = np.unique(key, return_inverse=True)
+    dist = np.full(len(keys), np.inf)
+    np.minimum.at(dist, inv.reshape(-1), near.distance)
+    pairs = np.stack([keys // p, keys % p], axis=1).astype(np.int64)
+    return PartDistances(pairs.reshape(-1, 2), dist, float(radius))
+
+
+def part_distance_matrix(parts: Sequence[PartMesh], probes: Probes, radius: Optional[float] = None) -> np.ndarray:
+    """(P, P) float64 symmetric matrix of surface-to-surface distances (0 on the diagonal).
+
+    ``D[a, b]`` is the smallest distance from a probe of ``a`` to the surface of ``b`` or of ``b`` to
+    ``a``. With ``radius`` None every pair is measured (the radius is the model's diagonal, which
+    bounds every distance); otherwise pairs farther apart than ``radius`` are ``inf``.
+    """
+    p = len(parts)
+    d = np.full((p, p), np.inf)
+    np.fill_diagonal(d, 0.0)
+    if p < 2:
+        return d
+    if radius is None:
+        lo, hi = part_bounds(parts)
+        radius = float(np.linalg.norm(hi.max(0) - lo.min(0)))
+    near = near_part_distances(parts, probes, radius)
+    d[near.pairs[:, 0], near.pairs[:, 1]] = near.distance
+    d[near.pairs[:, 1], near.pairs[:, 0]] = near.distance
+    return d
+
+
+def nearest_other_part(parts: Sequence[PartMesh], probes: Probes, members: np.ndarray) -> Tuple[int, float]:
+    """The part outside ``members`` ((P,) bool) closest to the parts inside, and its distance.
+
+    The distance is the one of :func:`part_distance_matrix` (probes of either side to the other's
+    surface), from two scenes: the members' triangles (queried by every other probe) and all other
+    triangles (queried by the members' probes). Ties go to the lower part index.
+    """
+    members = np.asarray(members, bool)
+    inner, outer = np.flatnonzero(members), np.flatnonzero(~members)
+    if len(inner) == 0 or len(outer) == 0:
+        raise ValueError(f"members must hold some but not all of the {len(parts)} parts")
+    best = np.full(len(parts), np.inf)
+    v, f, _ = _concat(parts, inner)
+    q_out = ~members[probes.owner]
+    if q_out.any():
+        closest, _ = _closest_points(_scene(v, f), probes.points[q_out])
+        np.minimum.at(best, probes.owner[q_out], np.linalg.norm(probes.points[q_out] - closest, axis=1))
+    v, f, face_part = _concat(parts, outer)
+    q_in = members[probes.owner]
+    if q_in.any():
+        closest, prim = _closest_points(_scene(v, f), probes.points[q_in])
+        np.minimum.at(best, face_part[prim], np.linalg.norm(probes.points[q_in] - closest, axis=1))
+    best[inner] = np.inf
+    k = int(np.argmin(best))
+    return k, float(best[k])
+
+
 def boxes_within(lo: np.ndarray, hi: np.ndarray, gap: float) -> np.ndarray:
-    """(C, 2) int64 pairs ``i < j`` whose axis-aligned boxes ``[lo, hi]`` ((P, 3) each) come within ``gap``."""
-    sep = np.maximum(lo[:, None, :] - hi[None, :, :], lo[None, :, :] - hi[:, None, :])  # (P, P, 3) per-axis gap
-    close = np.all(sep <= gap, axis=2)
-    i, j = np.nonzero(np.triu(close, k=1))
-    return np.stack([i, j], axis=1).astype(np.int64)
+    """(C, 2) int64 pairs ``i < j`` (lexicographic order) whose axis-aligned boxes ``[lo, hi]``
+    ((P, 3) each) come within ``gap`` on every axis.
+
+    Sort and sweep along the axis with the fewest overlapping intervals, then the full test on those
+    candidates: the work is the number of pairs overlapping on that axis, not P^2.
+    """
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    p = len(lo)
+    if p < 2:
+        return np.zeros((0, 2), np.int64)
+    best = None
+    for ax in range(3):
+        order = np.argsort(lo[:, ax], kind="stable")
+        end = np.searchsorted(lo[order, ax], hi[order, ax] + gap, side="right")
+        count = np.maximum(end - np.arange(1, p + 1), 0)
+        if best is None or count.sum() < best[1].sum():
+            best = (order, count)
+    order, count = best
+    first = np.repeat(np.arange(p), count)
+    step = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+    i, j = order[first], order[first + 1 + step]
+    sep = np.maximum(lo[i] - hi[j], lo[j] - hi[i])
+    keep = np.all(sep <= gap, axis=1)
+    i, j = np.minimum(i[keep], j[keep]), np.maximum(i[keep], j[keep])
+    o = np.lexsort((j, i))
+    return np.stack([i[o], j[o]], axis=1).astype(np.int64)
 
 
-def box_gaps(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """(P, P) float64 Euclidean distance between boxes ``[lo, hi]`` ((P, 3) each); 0 where they overlap."""
-    sep = np.maximum(lo[:, None, :] - hi[None, :, :], lo[None, :, :] - hi[:, None, :])
+def box_gaps(lo: np.ndarray, hi: np.ndarray, rows: Optional[np.ndarray] = None) -> np.ndarray:
+    """(R, P) float64 Euclidean distance between the boxes ``rows`` (default all, R = P) and every
+    box ``[lo, hi]`` ((P, 3) each); 0 where they overlap."""
+    rows = np.arange(len(lo)) if rows is None else np.asarray(rows, np.int64)
+    sep = np.maximum(lo[rows, None, :] - hi[None, :, :], lo[None, :, :] - hi[rows, None, :])
     return np.linalg.norm(np.clip(sep, 0.0, None), axis=2)

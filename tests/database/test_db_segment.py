@@ -4,18 +4,23 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+import slow_reference
 from scipy.optimize import linear_sum_assignment
 from db_shapes import box_chair_parts, box_part
 
-from scan2cad_jrd.database.proximity import make_probes, part_areas, part_distance_matrix
+from scan2cad_jrd.database import segment
+from scan2cad_jrd.database.proximity import PartDistances, make_probes, part_areas, part_bounds, part_distance_matrix
 from scan2cad_jrd.database.segment import (
     SegmentConfig,
     component_labels,
     merge_plan,
     segment_mesh,
+    split_by_label,
     split_components,
+    submesh,
 )
 from scan2cad_jrd.structures import PartMesh
+from scan2cad_jrd.synth.fragmented import KINDS, fragmented_chair
 
 
 def merged(parts, name="model") -> PartMesh:
@@ -105,3 +110,82 @@ def test_part_distance_matrix_against_brute_force():
     d = part_distance_matrix([a, b, c], make_probes([a, b, c], n_samples=300, seed=1))
     want = np.array([[0, 0.3, 0.5], [0.3, 0, np.hypot(0.3, 0.5)], [0.5, np.hypot(0.3, 0.5), 0]])
     np.testing.assert_allclose(d, want, atol=1e-6)
+
+
+def _random_merge_case(rng, p):
+    areas = rng.uniform(0.01, 1.0, p)
+    lo = rng.uniform(0, 1, (p, 3))
+    hi = lo + rng.uniform(0.01, 0.3, (p, 3))
+    d = rng.uniform(0.0, 1.0, (p, p))
+    d = np.minimum(d, d.T)
+    np.fill_diagonal(d, 0.0)
+    return areas, lo, hi, d
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_merge_plan_matches_the_dense_reference(seed):
+    rng = np.random.default_rng(seed)
+    areas, lo, hi, d = _random_merge_case(rng, 40)
+    vol = np.prod(hi - lo, axis=1)
+    kw = dict(min_area=np.quantile(areas, 0.6), min_volume=np.quantile(vol, 0.8), max_parts=7)
+    want = slow_reference.merge_plan(areas, lo, hi, d, **kw)
+    np.testing.assert_array_equal(merge_plan(areas, lo, hi, d, **kw), want)
+    # the same from the pairs within a radius, with the exact nearest group asked for the rest
+    radius = np.quantile(d[np.triu_indices(40, 1)], 0.02)
+    i, j = np.nonzero(np.triu(d <= radius, k=1))
+    near = PartDistances(np.stack([i, j], 1), d[i, j], float(radius))
+    asked = []
+
+    def nearest(members):
+        asked.append(members.sum())
+        row = d[members][:, ~members].min(axis=0)
+        k = int(np.argmin(row))
+        return int(np.flatnonzero(~members)[k]), float(row[k])
+
+    np.testing.assert_array_equal(merge_plan(areas, lo, hi, near, nearest=nearest, **kw), want)
+    assert asked  # the radius was small enough that some group needed the fallback
+    with pytest.raises(ValueError, match="no known distance"):
+        merge_plan(areas, lo, hi, near, **kw)
+
+
+def test_split_by_label_matches_one_submesh_per_label():
+    parts = box_chair_parts()
+    mesh = merged(parts)
+    labels = np.random.default_rng(0).integers(0, 4, len(mesh.faces))
+    got = split_by_label(mesh, labels, [f"p{k}" for k in range(4)])
+    for k, g in enumerate(got):
+        want = submesh(mesh, labels == k, f"p{k}")
+        np.testing.assert_array_equal(g.vertices, want.vertices)
+        np.testing.assert_array_equal(g.faces, want.faces)
+        assert g.name == want.name
+
+
+@pytest.mark.parametrize("n", [16, 200])
+def test_components_of_a_fragmented_chair_are_its_boxes(n):
+    frag = fragmented_chair(n, seed=1)
+    assert len(frag.mesh.vertices) == 32 * n and len(frag.mesh.faces) == 20 * n
+    comps = split_components(frag.mesh)
+    assert len(comps) == n
+    lo, hi = part_bounds(comps)
+    got = np.concatenate([lo, hi], 1)
+    want = np.concatenate([frag.lo, frag.hi], 1)
+    # every component is one generated box (same corners), one to one
+    got, want = got[np.lexsort(got.T[::-1])], want[np.lexsort(want.T[::-1])]
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert np.all(np.bincount(frag.kind, minlength=len(KINDS)) > 0)
+
+
+def test_segmenting_fragments_matches_the_slow_reference(monkeypatch):
+    mesh = fragmented_chair(60, seed=2).mesh
+    fast = segment_mesh(mesh, seed=4)
+    # the reference: every pairwise distance measured per part and the dense merge
+    monkeypatch.setattr(segment, "near_part_distances",
+                        lambda parts, probes, radius: slow_reference.distance_matrix(parts, probes))
+    monkeypatch.setattr(segment, "merge_plan",
+                        lambda *a, nearest=None, **k: slow_reference.merge_plan(*a, **k))
+    slow = segment_mesh(mesh, seed=4)
+    assert 1 < len(fast) < 60
+    assert [m.name for m in fast] == [m.name for m in slow]
+    for f, s in zip(fast, slow):
+        np.testing.assert_array_equal(f.vertices, s.vertices)
+        np.testing.assert_array_equal(f.faces, s.faces)
