@@ -5,13 +5,16 @@ point-to-triangle distance from one part's probes to another part's surface give
 distances (for merging small components, the far-part policy) and the near-contact regions (for the
 contact graph), without the sampling-spacing error a point-to-point search would add.
 
-The work is local. One index over all probes (their coordinates sorted along each axis, built once)
-finds for every part the probes of the other parts inside its box grown by the search radius, and
-only those are measured against the part's surface (an Open3D ``RaycastingScene`` holding just that
-part's triangles). The cost is the number of (probe, nearby part) pairs, near-linear in the mesh size
-when parts are local, instead of parts x probes. Pairs farther apart than the radius are absent from
-:class:`PartDistances`; :func:`nearest_other_part` measures a group of parts against everything else
-exactly for the rare merge that needs a farther neighbour.
+The work is local, and the answers are those of measuring every probe against every part. One
+:class:`ProbeIndex` over all probes (sorted along each axis and along a Z-order curve) finds, for all
+parts at once, the probes of other parts inside each part's box grown by the search radius; for a
+spread-out part with many nearby probes, a second index of just those keeps the ones inside the grown
+boxes of its face runs. Only the survivors are measured against the part's surface (an Open3D
+``RaycastingScene`` holding just that part's triangles). The cost follows the number of (probe,
+nearby part) pairs, near-linear in the mesh size for a given packing of parts, instead of parts x
+probes. Pairs farther apart than the radius are absent from :class:`PartDistances`;
+:func:`nearest_other_part` measures a group of parts against everything else exactly, for the rare
+merge that needs a farther neighbour.
 """
 from __future__ import annotations
 
@@ -24,9 +27,11 @@ from scan2cad_jrd.database.geometry import allocate_samples
 from scan2cad_jrd.deps import open3d
 from scan2cad_jrd.structures.cad_source import PartMesh
 
-# Candidate boxes of near_pairs (face_chunk_boxes): a part with up to WHOLE_PART_FACES faces is one
-# box, a larger one a box per run of FACE_CHUNK faces (tight boxes, more lookups).
-WHOLE_PART_FACES = 64
+# near_pairs looks the probes near a part up in the part's box; when that leaves more than
+# REFINE_MIN_PROBES probes and the part has more than REFINE_MIN_FACES faces, it keeps only those in
+# the boxes of runs of FACE_CHUNK faces (fewer exact queries for spread-out parts).
+REFINE_MIN_PROBES = 256
+REFINE_MIN_FACES = 64
 FACE_CHUNK = 2
 
 
@@ -207,56 +212,44 @@ class ProbeIndex:
         return np.concatenate(out_box), np.concatenate(out_point)
 
 
-def face_chunk_boxes(
-    parts: Sequence[PartMesh], chunk: int = FACE_CHUNK, whole: int = WHOLE_PART_FACES
-) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Candidate boxes of every part: its own box when it has at most ``whole`` faces, else the boxes
-    of runs of ``chunk`` faces taken in Z-order of their centroids, so that a part spread out (merged
-    from many pieces, or an L- or ring-shaped frame) is covered tightly.
-
-    Returns ``(part, lo, hi)``: (C,) int64 the part of each box (ascending) and its (C, 3) corners.
-    """
-    own, lo, hi = [], [], []
-    for i, m in enumerate(parts):
-        if len(m.faces) == 0:
-            continue
-        if len(m.faces) <= whole:
-            lo.append(m.vertices.min(0)[None])
-            hi.append(m.vertices.max(0)[None])
-            own.append(np.array([i], np.int64))
-            continue
-        tri = m.vertices[m.faces]
-        centroid = tri.mean(axis=1)
-        tri = tri[np.argsort(_morton(centroid, *_grid_scale(centroid)), kind="stable")]
-        starts = np.arange(0, len(tri), chunk)
-        lo.append(np.minimum.reduceat(tri.min(axis=1), starts))
-        hi.append(np.maximum.reduceat(tri.max(axis=1), starts))
-        own.append(np.full(len(starts), i, np.int64))
-    if not own:
-        return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3))
-    return np.concatenate(own), np.concatenate(lo), np.concatenate(hi)
+def face_run_boxes(part: PartMesh, chunk: int = FACE_CHUNK) -> Tuple[np.ndarray, np.ndarray]:
+    """Boxes ``(lo, hi)`` ((C, 3) each) of runs of ``chunk`` faces of ``part`` taken in Z-order of
+    their centroids: compact runs even when the part is spread out (merged from many pieces, an L-
+    or ring-shaped frame). Every face lies inside the box of its run."""
+    tri = part.vertices[part.faces]
+    centroid = tri.mean(axis=1)
+    tri = tri[np.argsort(_morton(centroid, *_grid_scale(centroid)), kind="stable")]
+    starts = np.arange(0, len(tri), chunk)
+    return np.minimum.reduceat(tri.min(axis=1), starts), np.maximum.reduceat(tri.max(axis=1), starts)
 
 
 def near_pairs(parts: Sequence[PartMesh], probes: Probes, radius: float) -> NearPairs:
     """Every probe within ``radius`` of the surface of a part other than its own, with that part.
 
-    A probe is measured against part ``b`` only when it lies inside the box of one of ``b``'s face
-    runs (:func:`face_chunk_boxes`) grown by ``radius``, a necessary condition; the boxes are looked
-    up in one sorted-axis index over all probes.
+    A probe is measured against part ``b`` only when it lies inside ``b``'s box grown by ``radius``
+    (looked up for all parts at once in one index over all probes), and, when that leaves many
+    probes of a part with many faces, inside the grown box of one of its face runs
+    (:func:`face_run_boxes`, looked up in an index of just those probes): both are necessary
+    conditions, so the result is the same as measuring every probe against every part.
     """
     empty = NearPairs(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0))
     if len(parts) < 2 or len(probes.points) == 0:
         return empty
-    chunk_part, lo, hi = face_chunk_boxes(parts)
+    lo, hi = part_bounds(parts)
     box, probe = ProbeIndex(probes.points).hits(lo - radius, hi + radius)
-    part = chunk_part[box]
     n = len(probes.points)
-    key = np.unique((part * n + probe)[probes.owner[probe] != part])  # by part, then probe
+    key = np.sort((box * n + probe)[probes.owner[probe] != box])  # by part, then probe (each pair once)
     part, probe = key // n, key % n
     first = np.searchsorted(part, np.arange(len(parts) + 1))
     out_probe, out_other, out_closest, out_dist = [], [], [], []
     for b in np.flatnonzero(first[1:] > first[:-1]):
         idx = probe[first[b]:first[b + 1]]
+        if len(idx) > REFINE_MIN_PROBES and len(parts[b].faces) > REFINE_MIN_FACES:
+            run_lo, run_hi = face_run_boxes(parts[b])
+            _, sub = ProbeIndex(probes.points[idx]).hits(run_lo - radius, run_hi + radius)
+            near_a_run = np.zeros(len(idx), bool)
+            near_a_run[sub] = True
+            idx = idx[near_a_run]
         q = probes.points[idx]
         closest, _ = _closest_points(_scene(parts[b].vertices, parts[b].faces), q)
         dist = np.linalg.norm(q - closest, axis=1)

@@ -10,7 +10,7 @@ from db_shapes import box_chair_parts, box_part
 from scan2cad_jrd.database.proximity import (
     ProbeIndex,
     boxes_within,
-    face_chunk_boxes,
+    face_run_boxes,
     make_probes,
     near_pairs,
     near_part_distances,
@@ -121,16 +121,16 @@ def test_probe_index_finds_every_point_in_every_box():
     assert set(got) == want
 
 
-def test_candidate_boxes_cover_every_face():
-    parts = _inputs()["office_chair"] + [box_part([0.1, 0.1, 0.1], [2, 0, 0], "cube")]
-    own, lo, hi = face_chunk_boxes(parts, chunk=3, whole=12)
-    assert np.all(np.diff(own) >= 0)
-    for i, m in enumerate(parts):
+@pytest.mark.parametrize("chunk", [1, 3, 4])
+def test_face_run_boxes_cover_every_face(chunk):
+    part = split_components(fragmented_chair(40, seed=3).mesh)[0]
+    merged_parts = _inputs()["office_chair"]
+    for m in [part] + merged_parts:
+        lo, hi = face_run_boxes(m, chunk)
+        assert len(lo) == -(-len(m.faces) // chunk)
         tri = m.vertices[m.faces]
-        blo, bhi = lo[own == i], hi[own == i]
-        covered = np.all((tri.min(1)[:, None] >= blo[None]) & (tri.max(1)[:, None] <= bhi[None]), axis=2).any(1)
-        assert covered.all()
-        assert (len(blo) == 1) == (len(m.faces) <= 12)
+        inside = np.all((tri.min(1)[:, None] >= lo[None]) & (tri.max(1)[:, None] <= hi[None]), axis=2)
+        assert inside.any(axis=1).all()
 
 
 def test_boxes_within_against_all_pairs():
