@@ -7,12 +7,11 @@ contact graph), without the sampling-spacing error a point-to-point search would
 
 The work is local, and the answers are those of measuring every probe against every part. One
 :class:`ProbeIndex` over all probes (sorted along each axis and along a Z-order curve) finds, for all
-parts at once, the probes of other parts inside each part's box grown by the search radius; for a
-spread-out part with many nearby probes, a second index of just those keeps the ones inside the grown
-boxes of its face runs. Only the survivors are measured against the part's surface (an Open3D
+parts at once, the probes of other parts inside the boxes of each part's connected components grown
+by the search radius, and only those are measured against the part's surface (an Open3D
 ``RaycastingScene`` holding just that part's triangles). The cost follows the number of (probe,
-nearby part) pairs, near-linear in the mesh size for a given packing of parts, instead of parts x
-probes. Pairs farther apart than the radius are absent from :class:`PartDistances`;
+nearby part) pairs — about as many are measured as are found near — instead of parts x probes.
+Pairs farther apart than the radius are absent from :class:`PartDistances`;
 :func:`nearest_other_part` measures a group of parts against everything else exactly, for the rare
 merge that needs a farther neighbour.
 """
@@ -23,16 +22,10 @@ from typing import List, NamedTuple, Optional, Sequence, Tuple
 import numpy as np
 import trimesh
 
+from scan2cad_jrd.database.components import component_boxes
 from scan2cad_jrd.database.geometry import allocate_samples
 from scan2cad_jrd.deps import open3d
 from scan2cad_jrd.structures.cad_source import PartMesh
-
-# near_pairs looks the probes near a part up in the part's box; when that leaves more than
-# REFINE_MIN_PROBES probes and the part has more than REFINE_MIN_FACES faces, it keeps only those in
-# the boxes of runs of FACE_CHUNK faces (fewer exact queries for spread-out parts).
-REFINE_MIN_PROBES = 256
-REFINE_MIN_FACES = 64
-FACE_CHUNK = 2
 
 
 class Probes(NamedTuple):
@@ -179,8 +172,10 @@ class ProbeIndex:
         self.codes = code[self.order[3]]  # (N,) uint64
         self.batch = batch
 
-    def hits(self, lo: np.ndarray, hi: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-        """``(box, point)``: (H,) int64 each, every point inside a box ``[lo, hi]`` ((B, 3) each)."""
+    def ranges(self, lo: np.ndarray, hi: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For boxes ``[lo, hi]`` ((B, 3) each): the sorted order (B,) (0-2 an axis, 3 the Morton
+        curve) whose range holds the fewest candidates, the range's start (B,) and its length (B,),
+        an upper bound of the points inside each box."""
         start = [np.searchsorted(self.keys[k], lo[:, k], "left") for k in range(3)]
         stop = [np.searchsorted(self.keys[k], hi[:, k], "right") for k in range(3)]
         start.append(np.searchsorted(self.codes, _morton(lo, self.origin, self.scale), "left"))
@@ -188,7 +183,11 @@ class ProbeIndex:
         start, stop = np.stack(start, 1), np.stack(stop, 1)  # (B, 4)
         rows = np.arange(len(lo))
         which = np.argmin(stop - start, axis=1)
-        start, count = start[rows, which], np.maximum(stop[rows, which] - start[rows, which], 0)
+        return which, start[rows, which], np.maximum(stop[rows, which] - start[rows, which], 0)
+
+    def hits(self, lo: np.ndarray, hi: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """``(box, point)``: (H,) int64 each, every point inside a box ``[lo, hi]`` ((B, 3) each)."""
+        which, start, count = self.ranges(lo, hi)
         boxes = np.flatnonzero(count > 0)
         boxes = boxes[np.argsort(which[boxes], kind="stable")]
         # consecutive runs of boxes with at most `batch` candidates (a larger box alone)
@@ -212,44 +211,29 @@ class ProbeIndex:
         return np.concatenate(out_box), np.concatenate(out_point)
 
 
-def face_run_boxes(part: PartMesh, chunk: int = FACE_CHUNK) -> Tuple[np.ndarray, np.ndarray]:
-    """Boxes ``(lo, hi)`` ((C, 3) each) of runs of ``chunk`` faces of ``part`` taken in Z-order of
-    their centroids: compact runs even when the part is spread out (merged from many pieces, an L-
-    or ring-shaped frame). Every face lies inside the box of its run."""
-    tri = part.vertices[part.faces]
-    centroid = tri.mean(axis=1)
-    tri = tri[np.argsort(_morton(centroid, *_grid_scale(centroid)), kind="stable")]
-    starts = np.arange(0, len(tri), chunk)
-    return np.minimum.reduceat(tri.min(axis=1), starts), np.maximum.reduceat(tri.max(axis=1), starts)
-
-
 def near_pairs(parts: Sequence[PartMesh], probes: Probes, radius: float) -> NearPairs:
     """Every probe within ``radius`` of the surface of a part other than its own, with that part.
 
-    A probe is measured against part ``b`` only when it lies inside ``b``'s box grown by ``radius``
-    (looked up for all parts at once in one index over all probes), and, when that leaves many
-    probes of a part with many faces, inside the grown box of one of its face runs
-    (:func:`face_run_boxes`, looked up in an index of just those probes): both are necessary
-    conditions, so the result is the same as measuring every probe against every part.
+    A probe is measured against part ``b`` only when it lies inside the box of one of ``b``'s
+    connected components (:func:`components.component_boxes`) grown by ``radius``, looked up for all
+    components at once in one index over all probes. That is a necessary condition, so the result is
+    the same as measuring every probe against every part; a part merged from many scattered pieces
+    is searched around each piece, not over its whole box.
     """
     empty = NearPairs(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0))
     if len(parts) < 2 or len(probes.points) == 0:
         return empty
-    lo, hi = part_bounds(parts)
+    comp_part, lo, hi = component_boxes(parts)
     box, probe = ProbeIndex(probes.points).hits(lo - radius, hi + radius)
+    part = comp_part[box]
     n = len(probes.points)
-    key = np.sort((box * n + probe)[probes.owner[probe] != box])  # by part, then probe (each pair once)
+    key = np.sort((part * n + probe)[probes.owner[probe] != part])  # by part, then probe
+    key = key[np.r_[True, key[1:] != key[:-1]][:len(key)]]  # a probe near several components once
     part, probe = key // n, key % n
     first = np.searchsorted(part, np.arange(len(parts) + 1))
     out_probe, out_other, out_closest, out_dist = [], [], [], []
     for b in np.flatnonzero(first[1:] > first[:-1]):
         idx = probe[first[b]:first[b + 1]]
-        if len(idx) > REFINE_MIN_PROBES and len(parts[b].faces) > REFINE_MIN_FACES:
-            run_lo, run_hi = face_run_boxes(parts[b])
-            _, sub = ProbeIndex(probes.points[idx]).hits(run_lo - radius, run_hi + radius)
-            near_a_run = np.zeros(len(idx), bool)
-            near_a_run[sub] = True
-            idx = idx[near_a_run]
         q = probes.points[idx]
         closest, _ = _closest_points(_scene(parts[b].vertices, parts[b].faces), q)
         dist = np.linalg.norm(q - closest, axis=1)

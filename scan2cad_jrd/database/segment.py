@@ -5,6 +5,12 @@ connected components after welding coincident vertices (UV and normal seams dupl
 components that are small both in surface area and in box volume are merged into their nearest
 neighbour, smallest first (the ComplementMe heuristic, Sung et al. 2017). The same greedy merge caps
 the part count of any model.
+
+It scales with the number of components: the split is one sort of all faces by component, the merge
+keeps per-group neighbour lists of the pairs within a small search radius (measured locally, see
+:mod:`.proximity`) and a heap of group areas instead of a dense distance matrix, and a group with no
+neighbour that close is measured against all others exactly when it merges. The merge order and the
+tie-breaking are those of the dense greedy merge, so the result does not depend on the radius.
 """
 from __future__ import annotations
 
@@ -15,8 +21,8 @@ from functools import partial
 from typing import Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
-import trimesh
 
+from scan2cad_jrd.database.components import component_labels
 from scan2cad_jrd.database.proximity import (
     PartDistances,
     make_probes,
@@ -32,7 +38,7 @@ log = logging.getLogger(__name__)
 # Neighbour search radius of the merge, a fraction of the model diagonal. It only sets how much is
 # measured up front: a group with no neighbour that close is measured against everything else
 # exactly (proximity.nearest_other_part), so the merge does not depend on it (but for exact ties).
-MERGE_SEARCH_RADIUS = 0.005
+MERGE_SEARCH_RADIUS = 0.002
 
 
 @dataclass(frozen=True)
@@ -53,25 +59,6 @@ class SegmentConfig:
             v = getattr(self, k)
             if not 0 <= v <= 1:
                 raise ValueError(f"{k} must be in [0, 1], got {v}")
-
-
-def component_labels(vertices: np.ndarray, faces: np.ndarray, *, weld_distance: float) -> np.ndarray:
-    """(F,) int64 connected-component label of each face (edge adjacency after welding vertices on
-    a grid of ``weld_distance``); labels are ordered by decreasing component area."""
-    if len(faces) == 0:
-        return np.zeros(0, np.int64)
-    keys = np.round(np.asarray(vertices, np.float64) / weld_distance).astype(np.int64)
-    _, weld = np.unique(keys, axis=0, return_inverse=True)
-    welded = weld.reshape(-1)[faces]
-    adjacency = trimesh.graph.face_adjacency(faces=welded)
-    labels = trimesh.graph.connected_component_labels(adjacency, node_count=len(faces)).astype(np.int64)
-    tri = np.asarray(vertices, np.float64)[faces]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    comp_area = np.bincount(labels, weights=area)
-    order = np.lexsort((np.arange(len(comp_area)), -comp_area))  # largest first, ties by label
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    return rank[labels]
 
 
 def submesh(part: PartMesh, face_mask: np.ndarray, name: str) -> PartMesh:
@@ -180,6 +167,8 @@ def merge_plan(
     p = len(areas)
     area = np.asarray(areas, np.float64).copy()
     glo, ghi = np.array(lo, np.float64), np.array(hi, np.float64)
+    if glo.shape != (p, 3) or ghi.shape != (p, 3):
+        raise ValueError(f"lo and hi must have shape ({p}, 3), got {glo.shape} and {ghi.shape}")
     nbr = _neighbours(distances, p)
     alive = np.ones(p, bool)
     parent = np.arange(p)
@@ -193,8 +182,9 @@ def merge_plan(
             return min(nbr[g].items(), key=lambda kv: (kv[1], kv[0]))[0]
         if nearest is None:
             raise ValueError(f"part group {g} has no known distance to any other group and no nearest() was given")
-        part, _ = nearest(_roots(parent) == g)
-        return int(_roots(parent)[part])
+        owner = _roots(parent)
+        part, _ = nearest(owner == g)
+        return int(owner[part])
 
     def merge(v: int, t: int) -> None:
         area[t] += area[v]

@@ -7,10 +7,10 @@ import pytest
 import slow_reference as ref
 from db_shapes import box_chair_parts, box_part
 
+from scan2cad_jrd.database.components import component_boxes
 from scan2cad_jrd.database.proximity import (
     ProbeIndex,
     boxes_within,
-    face_run_boxes,
     make_probes,
     near_pairs,
     near_part_distances,
@@ -19,10 +19,17 @@ from scan2cad_jrd.database.proximity import (
     part_distance_matrix,
 )
 from scan2cad_jrd.database.segment import split_components
+from scan2cad_jrd.structures import PartMesh
 from scan2cad_jrd.synth import furniture
 from scan2cad_jrd.synth.fragmented import fragmented_chair
 
 ATOL = 1e-9  # both sides measure the same float32 scenes; only the float64 arithmetic around them may differ
+
+
+def _concat_parts(parts):
+    offs = np.cumsum([0] + [len(m.vertices) for m in parts[:-1]])
+    return PartMesh(np.concatenate([m.vertices for m in parts]),
+                    np.concatenate([m.faces + o for m, o in zip(parts, offs)]), "merged")
 
 
 def _inputs():
@@ -121,16 +128,17 @@ def test_probe_index_finds_every_point_in_every_box():
     assert set(got) == want
 
 
-@pytest.mark.parametrize("chunk", [1, 3, 4])
-def test_face_run_boxes_cover_every_face(chunk):
-    part = split_components(fragmented_chair(40, seed=3).mesh)[0]
-    merged_parts = _inputs()["office_chair"]
-    for m in [part] + merged_parts:
-        lo, hi = face_run_boxes(m, chunk)
-        assert len(lo) == -(-len(m.faces) // chunk)
-        tri = m.vertices[m.faces]
-        inside = np.all((tri.min(1)[:, None] >= lo[None]) & (tri.max(1)[:, None] <= hi[None]), axis=2)
-        assert inside.any(axis=1).all()
+def test_component_boxes_are_the_pieces_of_each_part():
+    frag = fragmented_chair(30, seed=4)
+    pieces = split_components(frag.mesh)
+    parts = [merged for merged in (_concat_parts(pieces[:10]), _concat_parts(pieces[10:25]), _concat_parts(pieces[25:]))]
+    part, lo, hi = component_boxes(parts)
+    np.testing.assert_array_equal(np.bincount(part), [10, 15, 5])
+    for k, group in enumerate((pieces[:10], pieces[10:25], pieces[25:])):
+        glo, ghi = part_bounds(group)
+        want = np.concatenate([glo, ghi], 1)
+        got = np.concatenate([lo[part == k], hi[part == k]], 1)
+        np.testing.assert_array_equal(got[np.lexsort(got.T[::-1])], want[np.lexsort(want.T[::-1])])
 
 
 def test_boxes_within_against_all_pairs():
