@@ -7,8 +7,8 @@ contact graph), without the sampling-spacing error a point-to-point search would
 
 The work is local, and the answers are those of measuring every probe against every part. One
 :class:`ProbeIndex` over all probes (sorted along each axis and along a Z-order curve) finds, for all
-parts at once, the probes of other parts inside the boxes of each part's connected components grown
-by the search radius, and only those are measured against the part's surface (an Open3D
+parts at once, the probes of other parts inside the boxes of each part's connected pieces grown by
+the search radius, and only those are measured against the part's surface (an Open3D
 ``RaycastingScene`` holding just that part's triangles). The cost follows the number of (probe,
 nearby part) pairs — about as many are measured as are found near — instead of parts x probes.
 Pairs farther apart than the radius are absent from :class:`PartDistances`;
@@ -26,6 +26,9 @@ from scan2cad_jrd.database.components import component_boxes
 from scan2cad_jrd.database.geometry import allocate_samples
 from scan2cad_jrd.deps import open3d
 from scan2cad_jrd.structures.cad_source import PartMesh
+
+# points_in_boxes tests up to this many (box, point) pairs directly, more through a ProbeIndex.
+DENSE_BOX_TESTS = 1 << 19
 
 
 class Probes(NamedTuple):
@@ -211,12 +214,23 @@ class ProbeIndex:
         return np.concatenate(out_box), np.concatenate(out_point)
 
 
+def points_in_boxes(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """``(box, point)``: (H,) int64 each, every point of ``points`` ((N, 3)) inside a box ``[lo, hi]``
+    ((B, 3) each). Few boxes times few points are tested all at once; more go through a
+    :class:`ProbeIndex`, whose cost follows the candidates near each box instead of B x N."""
+    if len(lo) * len(points) <= DENSE_BOX_TESTS:
+        inside = np.all((points[None] >= lo[:, None]) & (points[None] <= hi[:, None]), axis=2)
+        box, point = np.nonzero(inside)
+        return box.astype(np.int64), point.astype(np.int64)
+    return ProbeIndex(points).hits(lo, hi)
+
+
 def near_pairs(parts: Sequence[PartMesh], probes: Probes, radius: float) -> NearPairs:
     """Every probe within ``radius`` of the surface of a part other than its own, with that part.
 
     A probe is measured against part ``b`` only when it lies inside the box of one of ``b``'s
-    connected components (:func:`components.component_boxes`) grown by ``radius``, looked up for all
-    components at once in one index over all probes. That is a necessary condition, so the result is
+    pieces (:func:`components.component_boxes`) grown by ``radius``, looked up for all pieces at once
+    (:func:`points_in_boxes`: one index over all probes). That is a necessary condition, so the result is
     the same as measuring every probe against every part; a part merged from many scattered pieces
     is searched around each piece, not over its whole box.
     """
@@ -224,7 +238,7 @@ def near_pairs(parts: Sequence[PartMesh], probes: Probes, radius: float) -> Near
     if len(parts) < 2 or len(probes.points) == 0:
         return empty
     comp_part, lo, hi = component_boxes(parts)
-    box, probe = ProbeIndex(probes.points).hits(lo - radius, hi + radius)
+    box, probe = points_in_boxes(probes.points, lo - radius, hi + radius)
     part = comp_part[box]
     n = len(probes.points)
     key = np.sort((part * n + probe)[probes.owner[probe] != part])  # by part, then probe

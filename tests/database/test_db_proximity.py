@@ -7,7 +7,8 @@ import pytest
 import slow_reference as ref
 from db_shapes import box_chair_parts, box_part
 
-from scan2cad_jrd.database.components import component_boxes
+from scan2cad_jrd.database import proximity
+from scan2cad_jrd.database.components import component_boxes, weld
 from scan2cad_jrd.database.proximity import (
     ProbeIndex,
     boxes_within,
@@ -17,6 +18,7 @@ from scan2cad_jrd.database.proximity import (
     nearest_other_part,
     part_bounds,
     part_distance_matrix,
+    points_in_boxes,
 )
 from scan2cad_jrd.database.segment import split_components
 from scan2cad_jrd.structures import PartMesh
@@ -150,3 +152,25 @@ def test_boxes_within_against_all_pairs():
         sep = np.maximum(lo[:, None, :] - hi[None, :, :], lo[None, :, :] - hi[:, None, :])
         i, j = np.nonzero(np.triu(np.all(sep <= gap, axis=2), k=1))
         np.testing.assert_array_equal(boxes_within(lo, hi, gap), np.stack([i, j], 1))
+
+
+def test_points_in_boxes_is_the_same_dense_or_indexed(monkeypatch):
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(0, 1, (3000, 3))
+    lo = rng.uniform(-0.1, 1.0, (200, 3))
+    hi = lo + rng.uniform(0.0, 0.3, (200, 3))
+    dense = set(zip(*(a.tolist() for a in points_in_boxes(pts, lo, hi))))
+    monkeypatch.setattr(proximity, "DENSE_BOX_TESTS", 0)
+    indexed = set(zip(*(a.tolist() for a in points_in_boxes(pts, lo, hi))))
+    assert dense == indexed and len(dense) > 1000
+
+
+def test_weld_matches_a_row_wise_unique():
+    rng = np.random.default_rng(4)
+    v = rng.integers(-50, 50, (5000, 3)) * 0.01 + rng.uniform(-1e-9, 1e-9, (5000, 3))
+    got = weld(v, 1e-4)
+    _, want = np.unique(np.round(v / 1e-4).astype(np.int64), axis=0, return_inverse=True)
+    np.testing.assert_array_equal(got, want.reshape(-1))
+    far = np.concatenate([v, [[1e3, 0, 0]]])  # more than 2^21 cells: the row-wise path
+    _, want = np.unique(np.round(far / 1e-4).astype(np.int64), axis=0, return_inverse=True)
+    np.testing.assert_array_equal(weld(far, 1e-4), want.reshape(-1))
