@@ -3,7 +3,7 @@ proximity search, plus the shared IKEA set and the 300-source default database; 
 and writes them to benchmarks/results/ingest.md (atomically).
 
     python benchmarks/bench_ingest.py [--before 7d33bba] [--components 125 250 500 1000]
-        [--after-only 2000 4000] [--before-timeout 1200] [--quick]
+        [--after-only 2000 4000] [--before-timeout 1200] [--repeat 3] [--repeat-below 60] [--quick]
 
 "before" is an older revision of the package (default: 7d33bba, the last one that measured every
 part against every probe), exported with ``git archive`` into a temporary folder; "after" is this
@@ -33,7 +33,7 @@ import tarfile
 import tempfile
 import time
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
@@ -85,6 +85,28 @@ def run_worker(tree: Path, spec: Dict, timeout: Optional[float], cache: Path) ->
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def measure(trees: Dict[str, Path], which: Sequence[str], spec_of, timeout: Optional[float], cache: Path,
+            repeat: int, repeat_below: float) -> Dict[str, Optional[Dict]]:
+    """Run ``spec_of(name)`` with each tree of ``which``, interleaved, ``repeat`` rounds; a run longer
+    than ``repeat_below`` s (or stopped at ``timeout``) is not repeated. Returns, per tree, the first
+    run's result with the smallest wall and CPU seconds of its runs and the run count (None if stopped)."""
+    runs: Dict[str, List[Dict]] = {w: [] for w in which}
+    for r in range(repeat):
+        for w in which:
+            if r > 0 and (not runs[w] or runs[w][0] is None or runs[w][0]["wall_s"] > repeat_below):
+                continue
+            runs[w].append(run_worker(trees[w], spec_of(w), timeout, cache / w))
+    out: Dict[str, Optional[Dict]] = {}
+    for w, rs in runs.items():
+        if rs[0] is None:
+            out[w] = None
+            continue
+        if len({x["result"] for x in rs}) != 1:
+            raise RuntimeError(f"{w}: repeated runs of {spec_of(w)} gave different results")
+        out[w] = dict(rs[0], wall_s=min(x["wall_s"] for x in rs), cpu_s=min(x["cpu_s"] for x in rs), runs=len(rs))
+    return out
+
+
 def _extrapolate(ns: List[int], secs: List[float], n: int) -> Optional[float]:
     """Power-law fit ``t = a n^k`` through the measured points, evaluated at ``n``."""
     if len(ns) < 2:
@@ -104,6 +126,8 @@ def main(argv=None) -> int:
     ap.add_argument("--after-only", type=int, nargs="*", default=[2000, 4000])
     ap.add_argument("--before-timeout", type=float, default=1200.0)
     ap.add_argument("--n-per-category", type=int, default=100)
+    ap.add_argument("--repeat", type=int, default=3, help="rounds of each measurement (the fastest is kept)")
+    ap.add_argument("--repeat-below", type=float, default=60.0, help="only runs faster than this (s) are repeated")
     ap.add_argument("--quick", action="store_true", help="components 125 250, no after-only, 10 per category")
     args = ap.parse_args(argv)
     if args.quick:
@@ -121,11 +145,11 @@ def main(argv=None) -> int:
             npz = tmp / f"fragmented_{n}.npz"
             np.savez(npz, vertices=frag.mesh.vertices, faces=frag.mesh.faces)
             spec = {"case": "mesh", "npz": str(npz)}
-            row = {"n": n, "vertices": len(frag.mesh.vertices), "faces": len(frag.mesh.faces)}
-            row["after"] = run_worker(trees["after"], spec, None, tmp / "cache_after")
-            row["before"] = None
+            row = {"n": n, "vertices": len(frag.mesh.vertices), "faces": len(frag.mesh.faces), "before": None}
+            which = ("after", "before") if n in args.components else ("after",)
+            row.update(measure(trees, which, lambda w: spec, args.before_timeout, tmp / "cache", args.repeat,
+                               args.repeat_below))
             if n in args.components:
-                row["before"] = run_worker(trees["before"], spec, args.before_timeout, tmp / "cache_before")
                 if row["before"] is None:
                     row["extrapolated"] = _extrapolate(*zip(*measured_before), n) if measured_before else None
                 else:
@@ -135,16 +159,16 @@ def main(argv=None) -> int:
         sets = []
         ikea = shared_root() / "data" / "cad" / "ikea"
         if ikea.is_dir():
-            sets.append(("IKEA (shared/data/cad/ikea, 39 GLB)", lambda w: {"case": "ikea", "root": str(ikea),
-                                                                            "out": str(tmp / f"ikea_{w}.h5")}))
+            sets.append(("IKEA (shared/data/cad/ikea, 39 GLB)", lambda w: {
+                "case": "ikea", "root": str(ikea), "out": str(Path(tempfile.mkdtemp(prefix=f"ikea_{w}_", dir=tmp)) / "ikea.h5")}))
         else:
             print(f"IKEA set not found at {ikea}; skipped")
-        sets.append((f"default database (procedural, {3 * args.n_per_category} sources)",
-                     lambda w: {"case": "default", "cache": str(tmp / f"default_{w}"), "n_per_category": args.n_per_category}))
+        sets.append((f"default database (procedural, {3 * args.n_per_category} sources)",  # a fresh cache each run
+                     lambda w: {"case": "default", "cache": tempfile.mkdtemp(prefix=f"default_{w}_", dir=tmp),
+                                "n_per_category": args.n_per_category}))
         for name, spec_of in sets:
             row = {"set": name}
-            for which in ("before", "after"):
-                row[which] = run_worker(trees[which], spec_of(which), None, tmp / f"cache_{which}")
+            row.update(measure(trees, ("after", "before"), spec_of, None, tmp / "cache", args.repeat, args.repeat_below))
             set_rows.append(row)
             print(row, flush=True)
 
@@ -157,13 +181,15 @@ def main(argv=None) -> int:
         f"- before: `{before_desc}` (every part measured against every probe: one ray-casting scene per part "
         "queried by all probes, dense merge); after: this checkout (one probe index, each part measured only "
         "against the probes near it, sparse merge)",
-        "- each figure is one run in a fresh process after its imports and a warm-up; wall and CPU seconds "
-        "(CPU counts every thread); speed-up = before / after, measured side by side",
+        f"- each run is a fresh process, timed after its imports and a warm-up; before and after alternate; "
+        f"runs shorter than {args.repeat_below:.0f} s are repeated ({args.repeat} rounds) and the fastest wall and "
+        "CPU seconds are kept (runs in the table; the machine is shared, so single runs vary by 2x); CPU counts "
+        "every thread; speed-up = before / after",
         "",
         "## Single mesh of n box components: `prepare_source` (segment, merge to 16 parts, contacts, projection)",
         "",
-        "| components | vertices | faces | before s (wall / cpu) | after s (wall / cpu) | speed-up wall | speed-up cpu | parts | contacts | same record |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| components | vertices | faces | before s (wall / cpu) | after s (wall / cpu) | speed-up wall | speed-up cpu | runs | parts | contacts | same record |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in mesh_rows:
         a, b = r["after"], r["before"]
@@ -178,19 +204,21 @@ def main(argv=None) -> int:
             up_c, same = "—", "—"
         else:
             before, up_w, up_c, same = "not run", "—", "—", "—"
+        runs = f"{b['runs'] if b else '—'} / {a['runs']}"
         lines.append(f"| {r['n']} | {r['vertices']} | {r['faces']} | {before} | {a['wall_s']:.2f} / {a['cpu_s']:.2f} | "
-                     f"{up_w} | {up_c} | {a['parts']} | {a['contacts']} | {same} |")
+                     f"{up_w} | {up_c} | {runs} | {a['parts']} | {a['contacts']} | {same} |")
     lines += [
         "",
         "## Database builds",
         "",
-        "| set | sources | before s (wall / cpu) | after s (wall / cpu) | speed-up wall | speed-up cpu | parts | contacts | same checksum |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| set | sources | before s (wall / cpu) | after s (wall / cpu) | speed-up wall | speed-up cpu | runs | parts | contacts | same checksum |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in set_rows:
         a, b = r["after"], r["before"]
         lines.append(f"| {r['set']} | {a['sources']} | {b['wall_s']:.1f} / {b['cpu_s']:.1f} | {a['wall_s']:.1f} / {a['cpu_s']:.1f} | "
-                     f"{b['wall_s'] / a['wall_s']:.2f}x | {b['cpu_s'] / a['cpu_s']:.2f}x | {a['parts']} | {a['contacts']} | "
+                     f"{b['wall_s'] / a['wall_s']:.2f}x | {b['cpu_s'] / a['cpu_s']:.2f}x | {b['runs']} / {a['runs']} | "
+                     f"{a['parts']} | {a['contacts']} | "
                      f"{'yes' if a['result'] == b['result'] else '**no**'} |")
     write_text_atomic(RESULTS, "\n".join(lines) + "\n")
     print(f"wrote {RESULTS}")

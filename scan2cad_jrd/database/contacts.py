@@ -51,8 +51,8 @@ def find_contacts(parts: Sequence[PartMesh], probes: Probes, *, tolerance: float
     """Contact graph of ``parts`` from their ``probes`` (see :func:`proximity.make_probes`).
 
     Probes of either part within ``tolerance`` of the other's surface form the near-contact region
-    (found with one index over all probes: each part is measured only against the probes inside its
-    box grown by ``tolerance``); its midpoint centroid is the joint.
+    (:func:`proximity.near_pairs`: each part is measured only against the probes inside the boxes of
+    its connected pieces grown by ``tolerance``); its midpoint centroid is the joint.
     """
     near = near_pairs(parts, probes, tolerance)
     if len(near.probe) == 0:
