@@ -334,6 +334,20 @@ class SourceDatabase:
                     self._geometry[i] = self._geometry_from(self._read(f, i)[0])
         return [self._geometry[i] for i in idx]
 
+    def metas(self, indices: Optional[Sequence[int]] = None) -> List[Dict]:
+        """The ``meta`` mapping of ``indices`` (default all) — generator family, the normalisation
+        the source was stored with (``{"center", "scale"}``: original units per canonical unit) — read
+        without loading or re-hashing the arrays (:meth:`verify` checks the whole file)."""
+        idx = list(range(len(self))) if indices is None else [self.position(i) for i in indices]
+        with self._h5(self.path) as f:
+            out = []
+            for i in idx:
+                try:
+                    out.append(json.loads(f["sources"][self.index[i]["group"]]["meta"].asstr()[()]))
+                except ValueError as e:
+                    raise InputError(f"corrupt meta of source {self.index[i]['id']!r} ({e})", self.path) from e
+            return out
+
     def all_samples(self) -> np.ndarray:
         """(N, S, 3) float32 surface samples of every source, database order."""
         if not len(self):

@@ -1,7 +1,8 @@
 """The batch report: ``OUT/index.html``, static (no server, no external JS/CSS).
 
-One row per item: its status (ok, or the failed stage with error type and message), preview
-thumbnails, the figures of each object (source, category, chamfer, F-scores) and relative links to
+One row per item: its status (ok, or the failed stage with error type and message), the scan's
+warnings, preview thumbnails, the figures of each object (source, category, its confidence or
+"no good match", chamfer, F-scores) and relative links to
 its files (result.json, status.json, config.resolved.json, scene.glb, each object's GLB/PLY/OBJ).
 Only links to files that exist are written, so every link resolves.
 """
@@ -29,6 +30,7 @@ padding:.5em;vertical-align:top;text-align:left} th{background:#f4f4f4} .ok{colo
 .failed{color:#c62828;font-weight:600} .err{font-family:monospace;font-size:.85em;white-space:pre-wrap;
 max-width:40em} img{max-height:150px;border:1px solid #ccc;margin:2px} .obj{margin-bottom:.6em}
 .files a{margin-right:.6em} .small{font-size:.85em;color:#666} code{font-size:.9em}
+.nomatch{color:#b35c00;font-weight:600} .warn{color:#b35c00;font-size:.9em;margin-bottom:.4em}
 """
 
 
@@ -59,6 +61,19 @@ def _fmt(v: Any, digits: int = 4) -> str:
     return html.escape(str(v))
 
 
+def _match_html(obj: Mapping[str, Any]) -> str:
+    """The object's confidence badge: "no good match" (with the closest source's category) in red,
+    a confident fit in green, nothing when it was not assessed."""
+    conf, match = obj.get("confidence"), obj.get("match")
+    if not isinstance(conf, (int, float)) or match not in ("ok", "no good match"):
+        return ""
+    if match == "no good match":
+        near = obj.get("source_category")
+        hint = f", closest: {html.escape(str(near))}" if near else ""
+        return f' <span class="nomatch">no good match</span> <span class="small">(confidence {conf:.2f}{hint})</span>'
+    return f' <span class="ok">confidence {conf:.2f}</span>'
+
+
 def _object_html(out_dir: Path, item: str, obj: Mapping[str, Any], preview: Optional[str]) -> str:
     fit = obj.get("fit") or {}
     figures = []
@@ -78,6 +93,7 @@ def _object_html(out_dir: Path, item: str, obj: Mapping[str, Any], preview: Opti
     runners = ", ".join(html.escape(str(r)) for r in (obj.get("runners_up") or [])[:3])
     return (f'<div class="obj">{img}<b>#{html.escape(str(obj.get("instance")))}</b> '
             f'<code>{html.escape(str(obj.get("source_id")))}</code> ({html.escape(str(obj.get("category")))})'
+            f'{_match_html(obj)}'
             f'<br><span class="small">{" · ".join(figures)}</span>'
             + (f'<br><span class="small">runners-up: {runners}</span>' if runners else "")
             + f'<div class="files">{links}</div></div>')
@@ -100,6 +116,8 @@ def _row(out_dir: Path, st: Mapping[str, Any]) -> str:
                       for o in result.get("objects", []))
     if not objects and ok:
         objects = '<span class="small">no objects</span>'
+    warnings = "".join(f'<div class="warn">warning: {html.escape(str(w))}</div>' for w in result.get("warnings") or [])
+    objects = warnings + objects
     item_links = [_link(out_dir, f"{item}/{name}", name)
                   for name in ("result.json", "status.json", "config.resolved.json", PREVIEWS_NAME)]
     if result.get("scene"):

@@ -4,6 +4,11 @@ Per object: the source (id, category), its pose in the scan as translation + rot
 (w, x, y, z) + scale (the decomposition of ``world_from_object``), the per-part parameters, fit
 figures and the runner-up sources. Per item: ``result.json`` listing every object.
 
+The fit's honesty: ``confidence`` (calibrated, in [0, 1], or null when not assessed), ``match``
+("ok", "no good match" — then ``category`` is "unknown" and ``source_category`` names the
+retrieved source's — or "unchecked") and the test-time fit's ``candidates`` (source, category,
+score, figures; best first).
+
 Fit figures (scan units, e.g. metres): ``chamfer_scan_to_mesh`` = mean over scan points of the
 squared distance to the exported mesh's surface (exact point-to-triangle distance; the project's
 chamfer convention, one direction since the scan is partial); ``recall@t`` = fraction of scan
@@ -12,6 +17,7 @@ samples within ``t`` of a scan point (scipy cKDTree); ``fscore@t`` their harmoni
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
@@ -143,6 +149,10 @@ def object_record(result: ObjectResult, *, part_names: Sequence[str], files: Map
         "parts": [{"name": n, "center": p[:3].tolist(), "half_extents": p[3:].tolist()}
                   for n, p in zip(part_names, result.part_parameters)],
         "fit": figures,
+        "confidence": result.confidence,
+        "match": result.match,
+        "source_category": result.source_category,
+        "candidates": [dataclasses.asdict(c) for c in result.candidates],
         "runners_up": list(result.runners_up),
         "files": dict(files),
         **(dict(extra) if extra else {}),

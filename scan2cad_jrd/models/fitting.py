@@ -33,6 +33,7 @@ plus ``yaw_*`` after pose and ``chamfer_scan_to_deformed_network`` / ``refine_st
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 from typing import Dict, List, NamedTuple, Optional, Sequence, Union
@@ -47,9 +48,14 @@ from scan2cad_jrd.frontend.yaw import YawConfig, YawResult, estimate_yaw
 from scan2cad_jrd.geometry.chamfer import one_sided_chamfer
 from scan2cad_jrd.geometry.deform import deform_samples, take_sources
 from scan2cad_jrd.geometry.direct_optimization import DOConfig, direct_optimize
+from scan2cad_jrd.geometry.free_space import build_depth_maps
+from scan2cad_jrd.geometry.transforms import apply_transform, yaw_transform
+from scan2cad_jrd.models.confidence import ConfidenceConfig, category_sizes, confidence, size_d2, verdict
 from scan2cad_jrd.models.inference import deform, retrieve
 from scan2cad_jrd.models.loading import LoadedModel, PreparedSources, load_model
-from scan2cad_jrd.structures import ObjectResult
+from scan2cad_jrd.models.test_time_fit import (FitProblem, TestTimeFitConfig, evaluate_shapes, fit_pairs,
+                                               hint_viewpoints, subsample_batch)
+from scan2cad_jrd.structures import CandidateFit, ObjectResult
 from scan2cad_jrd.structures._checks import as_array
 
 logger = logging.getLogger(__name__)
@@ -67,30 +73,66 @@ class FitObject:
         see :meth:`from_points`);
     instance : its id (seeds its own resampling stream, so an object's fit does not depend on the others);
     category : a category hint (retrieval is restricted to that category's sources when the
-        database has it and ``use_category_hints`` is set), or None.
+        database has it and ``use_category_hints`` is set), or None;
+    gravity_from_world : (4, 4) float64 scan frame → gravity frame (Z up, **metres**, the floor at
+        z = 0), or None when unknown (then the test-time fit has no support term and the confidence
+        no size plausibility);
+    support_height : z of the surface the object stands on in the gravity frame (0: the floor;
+        a per-object support height, e.g. a table top, plugs in here), or None: it stands on
+        nothing known;
+    viewpoints : (V, 3) float64 the sensor positions that saw the object, scan frame, or None (the
+        free-space term then uses the viewpoint hint);
+    point_views : (K,) int64 the viewpoint (row of ``viewpoints``) that saw each point, or None.
     """
 
     points: np.ndarray
     world_from_object: np.ndarray
     instance: int = 0
     category: Optional[str] = None
+    gravity_from_world: Optional[np.ndarray] = None
+    support_height: Optional[float] = 0.0
+    viewpoints: Optional[np.ndarray] = None
+    point_views: Optional[np.ndarray] = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "points", _object_points(self.points, self.instance))
         object.__setattr__(self, "world_from_object", as_array("world_from_object", self.world_from_object,
                                                                np.float64, (4, 4)))
+        try:
+            if self.gravity_from_world is not None:
+                object.__setattr__(self, "gravity_from_world", as_array("gravity_from_world", self.gravity_from_world,
+                                                                        np.float64, (4, 4)))
+            if self.viewpoints is not None:
+                v = as_array("viewpoints", self.viewpoints, np.float64, (None, 3))
+                if len(v) == 0:
+                    raise ValueError("viewpoints must hold at least one position, got shape (0, 3)")
+                object.__setattr__(self, "viewpoints", v)
+            if self.point_views is not None:
+                if self.viewpoints is None:
+                    raise ValueError("point_views needs viewpoints")
+                pv = as_array("point_views", self.point_views, np.int64, (len(self.points),))
+                if len(pv) and (pv.min() < 0 or pv.max() >= len(self.viewpoints)):
+                    raise ValueError(f"point_views must lie in 0..{len(self.viewpoints) - 1}")
+                object.__setattr__(self, "point_views", pv)
+            if self.support_height is not None and not np.isfinite(self.support_height):
+                raise ValueError(f"support_height must be finite, got {self.support_height}")
+        except ValueError as e:
+            raise InputError(f"object {self.instance}: {e}") from e
 
     @classmethod
     def from_points(cls, points: np.ndarray, gravity_from_scan: Optional[np.ndarray] = None, instance: int = 0,
-                    category: Optional[str] = None) -> "FitObject":
+                    category: Optional[str] = None, **views) -> "FitObject":
         """The object of ``points`` (K, 3, scan frame) with its canonical frame at yaw 0;
-        ``gravity_from_scan`` (4, 4): scan → gravity frame (Z up; default identity: the scan's Z is up)."""
+        ``gravity_from_scan`` (4, 4): scan → gravity frame (Z up, metres, floor at 0; default
+        identity for the canonical frame, and then no support term or size check: the scan's Z is
+        up but its floor and units are unknown). ``views``: ``viewpoints``, ``point_views``,
+        ``support_height`` as in the class."""
         pts = _object_points(points, instance)
         try:
             obj = canonicalize(pts, gravity_from_scan, 0.0)
         except ValueError as e:  # all points coincide
             raise InputError(f"object {instance}: {e}") from e
-        return cls(pts, obj.world_from_canonical, int(instance), category)
+        return cls(pts, obj.world_from_canonical, int(instance), category, gravity_from_scan, **views)
 
     def canonical_points(self, world_from_object: Optional[np.ndarray] = None) -> np.ndarray:
         """(K, 3) float64 the points in the object frame ``world_from_object`` (default its own)."""
@@ -132,7 +174,10 @@ class FittingConfig:
         category hint, when the database has that category;
     yaw : the yaw search of :meth:`Fitter.pose` (None: :meth:`Fitter.fit_many` keeps the given frame);
     refine : the direct optimisation of :meth:`Fitter.refine` (None, the default: the network's
-        output; use ``one_sided=True`` for partial scans).
+        output; use ``one_sided=True`` for partial scans);
+    test_time_fit : the test-time fit of :meth:`Fitter.test_time_fit` (pose and part boxes of the
+        top candidates against the scan, free space and support; None: not run);
+    confidence : the confidence model of :meth:`Fitter.assess` (None: results stay "unchecked").
     """
 
     k: int = 5
@@ -141,6 +186,8 @@ class FittingConfig:
     use_category_hints: bool = True
     yaw: Optional[YawConfig] = field(default_factory=YawConfig)
     refine: Optional[DOConfig] = None
+    test_time_fit: Optional[TestTimeFitConfig] = None
+    confidence: Optional[ConfidenceConfig] = field(default_factory=ConfidenceConfig)
 
     def __post_init__(self) -> None:
         if self.k < 1 or self.n_points < 16:
@@ -263,6 +310,68 @@ class ModelFitScorer:
         return fit_targets(self.loaded, self.prep, c, 1, allowed).scan_to_deformed
 
 
+class ObjectScene(NamedTuple):
+    """What the test-time fit and the assessment know of T objects, each in its result's frame.
+
+    targets : (T, n, 3) float32 canonical model inputs (seeded resample); maps : their free-space
+    depth maps (the scan's viewpoints, else the hint); support_z : (T,) float32 the support height
+    in each frame (nan: none); metres : (T,) float64 metres per canonical unit (nan: unknown);
+    hinted : (T,) bool the free space comes from the viewpoint hint.
+    """
+
+    targets: np.ndarray
+    maps: object
+    support_z: np.ndarray
+    metres: np.ndarray
+    hinted: np.ndarray
+
+
+MAX_MAP_POINTS = 20000
+
+
+def object_scene(objects: Sequence[FitObject], frames: Sequence[np.ndarray], n_points: int, seed: int,
+                 config: TestTimeFitConfig) -> ObjectScene:
+    """The :class:`ObjectScene` of ``objects`` in the canonical frames ``frames`` ((4, 4) each,
+    object → scan frame, gravity-aligned similarities)."""
+    canon, views, labels, support, metres, hinted = [], [], [], [], [], []
+    for o, w in zip(objects, frames):
+        pts = o.canonical_points(w)
+        canon.append(pts)
+        inv = np.linalg.inv(w)
+        keep = np.arange(len(pts))
+        if len(pts) > MAX_MAP_POINTS:
+            keep = np.sort(np.random.default_rng([seed, int(o.instance) & 0x7FFFFFFF]).choice(len(pts), MAX_MAP_POINTS,
+                                                                                                replace=False))
+        if o.viewpoints is not None:
+            views.append(apply_transform(inv, o.viewpoints))
+            labels.append(None if o.point_views is None else o.point_views)
+            hinted.append(False)
+        else:
+            views.append(hint_viewpoints((pts.min(0) + pts.max(0)) / 2, config))
+            labels.append(None)
+            hinted.append(len(views[-1]) > 0)
+        canon[-1] = (pts, keep)
+        z, m = np.nan, np.nan
+        if o.gravity_from_world is not None:
+            g = o.gravity_from_world @ w
+            m = float(np.cbrt(abs(np.linalg.det(g[:3, :3]))))
+            aligned = np.allclose(g[2, :2], 0.0, atol=1e-6 * max(m, 1e-12))
+            if aligned and o.support_height is not None and g[2, 2] > 0:
+                z = (float(o.support_height) - g[2, 3]) / g[2, 2]
+        support.append(z)
+        metres.append(m)
+    maps = build_depth_maps([p[k] for p, k in canon], views,
+                            [None if lab is None else lab[k] for lab, (_, k) in zip(labels, canon)], config.free_space)
+    targets = object_targets([p for p, _ in canon], [o.instance for o in objects], n_points, seed)
+    return ObjectScene(targets, maps, np.array(support, np.float32), np.array(metres, np.float64), np.array(hinted))
+
+
+def shape_extents(params: np.ndarray) -> np.ndarray:
+    """(3,) float64 the bounding-box size of part boxes ``params`` (P, 6)."""
+    p = np.asarray(params, np.float64)
+    return (p[:, :3] + p[:, 3:]).max(0) - (p[:, :3] - p[:, 3:]).min(0)
+
+
 # --------------------------------------------------------------------------------------------- fitter
 
 
@@ -347,13 +456,9 @@ class Fitter:
         if do is None:
             raise InputError("refine needs config.refine (a DOConfig)")
         objs = as_fit_objects(objects)
-        if len(objs) != len(results):
-            raise InputError(f"refine got {len(objs)} objects and {len(results)} results")
+        self._check_pairs(objs, results, "refine")
         if not objs:
             return []
-        unknown = [r.source_id for r in results if r.source_id not in self.sources.by_id]
-        if unknown:
-            raise InputError(f"sources {unknown[:3]} are not sources of the model", self.model.path)
         ids = torch.tensor([self.sources.by_id[r.source_id] for r in results], dtype=torch.int64)
         canon = [o.canonical_points(r.world_from_object) for o, r in zip(objs, results)]
         targets = torch.from_numpy(self._targets(canon, objs))
@@ -372,20 +477,142 @@ class Fitter:
             fit.update({"chamfer_scan_to_deformed_network": float(before[t]),
                         "chamfer_scan_to_deformed": float(after[t] if better else before[t]),
                         "refine_steps": float(res.steps_run[t])})
-            out.append(ObjectResult(source_id=r.source_id, part_parameters=np.asarray(params[:n], np.float64),
-                                    world_from_object=r.world_from_object, category=r.category, fit=fit,
-                                    runners_up=list(r.runners_up), instance_id=o.instance))
+            out.append(dataclasses.replace(r, part_parameters=np.asarray(params[:n], np.float64), fit=fit,
+                                           instance_id=o.instance))
+        return out
+
+    def _check_pairs(self, objs: Sequence[FitObject], results: Sequence[ObjectResult], step: str) -> None:
+        if len(objs) != len(results):
+            raise InputError(f"{step} got {len(objs)} objects and {len(results)} results")
+        unknown = [r.source_id for r in results if r.source_id not in self.sources.by_id]
+        unknown += [u for r in results for u in r.runners_up if u not in self.sources.by_id]
+        if unknown:
+            raise InputError(f"sources {unknown[:3]} are not sources of the model", self.model.path)
+
+    def test_time_fit(self, objects: Sequence[ObjectLike], results: Sequence[ObjectResult]) -> List[ObjectResult]:
+        """Fit the pose and part boxes of each result's candidates (its source and runners-up, at
+        most ``config.test_time_fit.k``) to its object's scan, batched over objects and candidates
+        (:mod:`scan2cad_jrd.models.test_time_fit`; InputError when ``config.test_time_fit`` is
+        None), and keep the best-scoring candidate. Each result records every candidate's score
+        (``candidates``, best first; ``runners_up`` in the same order) and the fit figures
+        ``test_time_score``, ``test_time_steps``, ``test_time_yaw_deg``, ``test_time_shift``,
+        ``test_time_rank`` (the chosen candidate's retrieval rank, 0 = top-1) and the new
+        ``chamfer_scan_to_deformed``; its frame turns and moves with the fitted pose."""
+        cfg = self.config.test_time_fit
+        if cfg is None:
+            raise InputError("test_time_fit needs config.test_time_fit (a TestTimeFitConfig)")
+        objs = as_fit_objects(objects)
+        self._check_pairs(objs, results, "test_time_fit")
+        if not objs:
+            return []
+        by_id = self.sources.by_id
+        t_n, k = len(objs), cfg.k
+        ids = np.full((t_n, k), -1, np.int64)
+        for t, r in enumerate(results):
+            cand = [by_id[r.source_id]] + [by_id[u] for u in r.runners_up if u != r.source_id]
+            cand = list(dict.fromkeys(cand))[:k]
+            ids[t, :len(cand)] = cand
+        scene = object_scene(objs, [r.world_from_object for r in results], self.config.n_points, self.config.seed, cfg)
+        owner = np.repeat(np.arange(t_n), k)
+        flat = np.where(ids >= 0, ids, ids[:, :1]).reshape(-1)
+        targets = torch.from_numpy(scene.targets[owner])
+        net = deform(self.model.model, self.sources.index, targets, torch.from_numpy(flat))
+        full = take_sources(self.sources.index.batch, flat, trim=True)
+        p = full.max_parts
+        batch = subsample_batch(full, cfg.n_shape_samples, cfg.seed)
+        problem = FitProblem(batch, targets, torch.from_numpy(owner), net.raw[:, :p] * self.model.alpha, scene.maps,
+                             torch.from_numpy(scene.support_z))
+        out = fit_pairs(problem, cfg)
+        score = np.where(ids.reshape(-1) >= 0, out.score.numpy(), np.inf).reshape(t_n, k)
+        figs = evaluate_shapes(full, out.params, targets, problem.owner, scene.maps, problem.support_z, cfg)
+        results_out = []
+        for t, (o, r) in enumerate(zip(objs, results)):
+            order = [int(j) for j in np.argsort(score[t], kind="stable") if np.isfinite(score[t, j])]
+            best = t * k + order[0]
+            src = int(flat[best])
+            motion = yaw_transform(float(out.yaw[best]), out.shift[best].double().numpy())
+            cands = [CandidateFit(self.sources.source_ids[int(flat[t * k + j])],
+                                  self.sources.categories[int(flat[t * k + j])], float(score[t, j]),
+                                  {"chamfer_scan_to_deformed": float(figs["chamfer"][t * k + j]),
+                                   "free_space": float(figs["free_space"][t * k + j]),
+                                   "violating_share": float(figs["violating_share"][t * k + j]),
+                                   "coverage@0.02": float(figs["coverage@0.02"][t * k + j]),
+                                   "retrieval_rank": float(j)}) for j in order]
+            fit = dict(r.fit)
+            fit.update({"chamfer_scan_to_deformed": float(figs["chamfer"][best]),
+                        "test_time_score": float(score[t, order[0]]), "test_time_steps": float(out.steps[best]),
+                        "test_time_yaw_deg": float(np.degrees(float(out.yaw[best]))),
+                        "test_time_shift": float(out.shift[best].norm()), "test_time_rank": float(order[0]),
+                        "test_time_hinted_views": float(scene.hinted[t])})
+            results_out.append(ObjectResult(
+                source_id=self.sources.source_ids[src], category=self.sources.categories[src],
+                part_parameters=out.params[best, :int(self.sources.n_parts[src])].double().numpy(),
+                world_from_object=r.world_from_object @ motion, fit=fit,
+                runners_up=[c.source_id for c in cands[1:]], instance_id=o.instance, candidates=cands))
+        return results_out
+
+    def assess(self, objects: Sequence[ObjectLike], results: Sequence[ObjectResult]) -> List[ObjectResult]:
+        """Each result with its confidence and match (``config.confidence``; InputError when None):
+        the features of :mod:`scan2cad_jrd.models.confidence` measured on the result's shape against
+        its object (the free space from the object's viewpoints, else the hint of
+        ``config.test_time_fit`` or its defaults) are added to ``fit`` (``coverage@0.02``,
+        ``coverage@0.05``, ``violating_share``, ``size_d2``, ``size_d2_best`` — the smallest over all
+        categories, for the scan-level size warning — and ``log_chamfer``); a "no good match" result
+        reports category "unknown" (the source's category moves to ``source_category``)."""
+        conf_cfg = self.config.confidence
+        if conf_cfg is None:
+            raise InputError("assess needs config.confidence (a ConfidenceConfig)")
+        objs = as_fit_objects(objects)
+        self._check_pairs(objs, results, "assess")
+        if not objs:
+            return []
+        cfg = self.config.test_time_fit or TestTimeFitConfig()
+        ids = np.array([self.sources.by_id[r.source_id] for r in results], np.int64)
+        batch = take_sources(self.sources.index.batch, ids, trim=True)
+        params = batch.default_params.clone()
+        for t, r in enumerate(results):
+            params[t, :len(r.part_parameters)] = torch.from_numpy(r.part_parameters.astype(np.float32))
+        scene = object_scene(objs, [r.world_from_object for r in results], self.config.n_points, self.config.seed, cfg)
+        owner = torch.arange(len(objs))
+        figs = evaluate_shapes(batch, params, torch.from_numpy(scene.targets), owner, scene.maps,
+                               torch.from_numpy(scene.support_z), cfg, conf_cfg.coverage_thresholds)
+        sizes = category_sizes(self.sources.categories, self.sources.extents, conf_cfg)
+        out = []
+        for t, (o, r) in enumerate(zip(objs, results)):
+            cat = self.sources.categories[int(ids[t])]
+            d2_all = size_d2(sizes, shape_extents(r.part_parameters) * scene.metres[t]) \
+                if np.isfinite(scene.metres[t]) and sizes.categories else np.zeros(0)
+            ci = sizes.index(cat)
+            features = {"coverage@0.02": float(figs[f"coverage@{conf_cfg.coverage_thresholds[0]:g}"][t]),
+                        "coverage@0.05": float(figs[f"coverage@{conf_cfg.coverage_thresholds[1]:g}"][t]),
+                        "violating_share": float(figs["violating_share"][t]),
+                        "size_d2": float(d2_all[ci]) if len(d2_all) and ci is not None else 0.0,
+                        "log_chamfer": float(np.log10(max(figs["chamfer"][t], 1e-12)))}
+            c = confidence(features, conf_cfg)
+            match = verdict(c, conf_cfg)
+            fit = dict(r.fit)
+            fit.update(features)
+            if len(d2_all):
+                fit["size_d2_best"] = float(d2_all.min())
+            out.append(dataclasses.replace(
+                r, fit=fit, confidence=c, match=match, category=cat if match == "ok" else "unknown",
+                source_category=None if match == "ok" else cat))
         return out
 
     # -- the chain
 
     def fit_many(self, objects: Sequence[ObjectLike]) -> List[ObjectResult]:
-        """Fit every object: pose (retrieve_deform when ``config.yaw`` is None), then refine when
-        ``config.refine`` is set."""
+        """Fit every object: pose (retrieve_deform when ``config.yaw`` is None), then the test-time
+        fit when ``config.test_time_fit`` is set, refine when ``config.refine`` is set, and the
+        assessment when ``config.confidence`` is set."""
         objs = as_fit_objects(objects)
         results = self.pose(objs) if self.config.yaw is not None else self.retrieve_deform(objs)
+        if self.config.test_time_fit is not None:
+            results = self.test_time_fit(objs, results)
         if self.config.refine is not None:
             results = self.refine(objs, results)
+        if self.config.confidence is not None:
+            results = self.assess(objs, results)
         return results
 
     def fit(self, obj: ObjectLike) -> ObjectResult:
@@ -393,5 +620,5 @@ class Fitter:
         return self.fit_many([obj])[0]
 
 
-__all__ = ["FitObject", "as_fit_objects", "FittingConfig", "resample_points", "object_targets", "Fit",
+__all__ = ["FitObject", "as_fit_objects", "FittingConfig", "ObjectScene", "object_scene", "shape_extents", "resample_points", "object_targets", "Fit",
            "allowed_sources", "retrieve_top", "fit_targets", "object_result", "ModelFitScorer", "Fitter"]

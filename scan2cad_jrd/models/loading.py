@@ -34,7 +34,10 @@ class PreparedSources(NamedTuple):
 
     index : :class:`~scan2cad_jrd.models.inference.SourceIndex` (retrieval centres computed);
     positions : (N,) database position of each model source; source_ids, categories : per model source;
-    n_parts : (N,) int64 part counts; by_id : source id → model source index.
+    n_parts : (N,) int64 part counts; by_id : source id → model source index;
+    extents : (N, 3) float64 each source's bounding-box size (x, y, z of its canonical frame) in
+    the units it was ingested in (metres for the procedural and metric databases): the canonical
+    extent times the ``normalization.scale`` its meta records (1 when it records none).
     """
 
     index: SourceIndex
@@ -43,6 +46,7 @@ class PreparedSources(NamedTuple):
     categories: List[str]
     n_parts: np.ndarray
     by_id: Dict[str, int]
+    extents: np.ndarray
 
 
 @dataclass
@@ -92,10 +96,13 @@ class LoadedModel:
         ids = database.ids
         cats = database.categories
         sids = [ids[p] for p in positions]
+        scales = np.array([float((m.get("normalization") or {}).get("scale", 1.0)) for m in database.metas(positions)])
+        extents = np.stack([np.ptp(g.samples, axis=0) for g in geoms]).astype(np.float64) * scales[:, None]
         logger.info("prepared %d sources of %s for model %s", len(positions), getattr(database, "path", "?"),
                     self.path.name)
         return PreparedSources(index, list(positions), sids, [cats[p] for p in positions],
-                               np.array([g.n_parts for g in geoms], np.int64), {s: i for i, s in enumerate(sids)})
+                               np.array([g.n_parts for g in geoms], np.int64), {s: i for i, s in enumerate(sids)},
+                               extents)
 
 
 def load_model(path: Optional[PathLike] = None, device: str = "cpu") -> LoadedModel:

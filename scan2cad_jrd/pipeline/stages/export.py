@@ -13,6 +13,8 @@ taken to be in, after the read stage's ``units_scale`` when one is set), ``units
 ``detected_units`` (what the extent suggests) and ``scale_to_metres``. The per-object point files
 the records name stay in the input's units. A cloud of unknown scale (e.g. photos reconstructed
 without a known scale, units "sfm") is exported in its own units, and ``units`` says which.
+``result.json`` also lists ``warnings`` for the scan, e.g. objects implausibly sized for every
+category of the database (:func:`~scan2cad_jrd.models.confidence.scan_size_warning`).
 """
 from __future__ import annotations
 
@@ -27,6 +29,7 @@ import numpy as np
 from scan2cad_jrd.errors import StageError
 from scan2cad_jrd.frontend.units import UNIT_TO_METRES
 from scan2cad_jrd.io.atomic import write_json_atomic
+from scan2cad_jrd.models.confidence import scan_size_warning
 from scan2cad_jrd.pipeline.artifacts import read_results
 from scan2cad_jrd.pipeline.stage import Stage, StageInputs, StageResult
 from scan2cad_jrd.pipeline.stages.frontend import latest_frame, latest_units
@@ -131,13 +134,15 @@ class ExportStage(Stage):
             scene = write_scene(workspace.dir / "scene.glb", scene_objects)
             outputs["scene"] = scene
             scene_rel = workspace.final_relpath(scene)
+        warning = scan_size_warning([r["fit"].get("size_d2_best", float("nan")) for r in records])
         result = write_json_atomic(workspace.dir / "result.json",
                                    item_result(inputs.item.name, records, scene=scene_rel, units=units["units"],
                                                extra={"results_from": from_stage,
-                                                      **{k: v for k, v in units.items() if k != "units"}}))
+                                                      **{k: v for k, v in units.items() if k != "units"},
+                                                      "warnings": [warning] if warning else []}))
         outputs["result"] = result
         chamfers = [r["fit"]["chamfer_scan_to_mesh"] for r in records]
-        summary = {"n_objects": len(records), "results_from": from_stage, "units": units["units"],
+        summary = {"n_objects": len(records), "results_from": from_stage, "units": units["units"], "warnings": [warning] if warning else [],
                    "input_units": units["input_units"], "mean_chamfer_scan_to_mesh": float(np.mean(chamfers)),
                    "sources": [r["source_id"] for r in records]}
         return StageResult(outputs=outputs, summary=summary)

@@ -5,9 +5,13 @@
   sources per object (the runners-up are recorded), the top-1 deformed; objects of one item batched.
 * ``pose`` — :meth:`~scan2cad_jrd.models.fitting.Fitter.pose`: yaw hypotheses scored by the fit of
   the retrieved and deformed source; the object is retrieved and deformed again in the best one.
-* ``refine`` — :meth:`~scan2cad_jrd.models.fitting.Fitter.refine`: optional direct optimisation
-  (``one_sided=True``) of the part boxes from the network's output; ``enabled = false`` passes the
-  results through unchanged.
+* ``refine`` — the last model step: the optional test-time fit
+  (:meth:`~scan2cad_jrd.models.fitting.Fitter.test_time_fit`, a ``test_time_fit`` table turns it
+  on), the optional direct optimisation (:meth:`~scan2cad_jrd.models.fitting.Fitter.refine`,
+  ``one_sided=True``, ``enabled``) and the confidence of every result
+  (:meth:`~scan2cad_jrd.models.fitting.Fitter.assess`, ``assess``, on by default: poor fits become
+  "no good match" with category "unknown"). The objects carry the support stage's gravity frame
+  (floor at 0) and, for room scans, a viewpoint hint above the room's centre.
 
 Each reads the latest ``objects`` / ``results`` artifact, calls the library and writes
 ``results.json`` (:func:`~scan2cad_jrd.pipeline.artifacts.write_results`), read by export and
@@ -22,7 +26,7 @@ loaded model.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
@@ -31,10 +35,14 @@ import numpy as np
 from scan2cad_jrd.errors import InputError, StageError
 from scan2cad_jrd.frontend.yaw import YawConfig
 from scan2cad_jrd.geometry.direct_optimization import DOConfig
+from scan2cad_jrd.geometry.transforms import apply_transform
+from scan2cad_jrd.models.confidence import ConfidenceConfig
 from scan2cad_jrd.models.default import DEFAULT_MODEL
 from scan2cad_jrd.models.fitting import FitObject, Fitter, FittingConfig
-from scan2cad_jrd.pipeline.artifacts import ResultEntry, read_objects, read_results, write_results
+from scan2cad_jrd.models.test_time_fit import TestTimeFitConfig, scene_viewpoint
+from scan2cad_jrd.pipeline.artifacts import ResultEntry, read_cloud, read_objects, read_results, write_results
 from scan2cad_jrd.pipeline.stage import Stage, StageInputs, StageResult
+from scan2cad_jrd.pipeline.stages.frontend import latest_frame
 from scan2cad_jrd.pipeline.stages.sources import run_database, run_model
 
 RESULTS_FILE = "results.json"
@@ -179,15 +187,27 @@ def _category_hints(inputs: StageInputs) -> Dict[int, Optional[str]]:
 
 @dataclass(frozen=True)
 class RefineConfig:
-    """enabled : run the direct optimisation (false, the default: pass the results through). One-sided
+    """The last model stage: the optional test-time fit, the optional direct optimisation, and the
+    fit confidence.
+
+    test_time_fit : the test-time fit of the top candidates against the scan (pose, part boxes,
+    free space, support; :class:`~scan2cad_jrd.models.test_time_fit.TestTimeFitConfig`); None, the
+    default: not run — on generated rooms it did not lower the median chamfer to the complete truth
+    (``benchmarks/results/test_time_fit.md``), so a ``[stages.refine.test_time_fit]`` table turns it on;
+    enabled : run the direct optimisation (false, the default: pass the results through). One-sided
     DO pulls the boxes onto the seen points only; against the complete truth of generated scans it
     was mixed — it improved 8 of 21 objects with an early checkpoint of the bundled model's training
     and 16 of 25 with a later one, but made wrongly segmented or retrieved objects worse and raised
     the mean chamfer both times — so the network's output is the default;
     steps, lr, alpha, symmetry_weight, tolerance, patience : see
     :class:`~scan2cad_jrd.geometry.direct_optimization.DOConfig` (one-sided chamfer);
+    assess : give every result its calibrated confidence and mark poor fits "no good match"
+    (category "unknown"; :mod:`scan2cad_jrd.models.confidence`); confidence : that model;
+    viewpoint_height : the height (metres above the floor) of the viewpoint hint of room scans
+    (:func:`~scan2cad_jrd.models.test_time_fit.scene_viewpoint`);
     n_points, seed : the object points fitted (seeded resample)."""
 
+    test_time_fit: Optional[TestTimeFitConfig] = None
     enabled: bool = False
     steps: int = 100
     lr: float = 5e-3
@@ -195,6 +215,9 @@ class RefineConfig:
     symmetry_weight: float = 0.0
     tolerance: float = 1e-4
     patience: int = 20
+    assess: bool = True
+    confidence: ConfidenceConfig = field(default_factory=ConfidenceConfig)
+    viewpoint_height: float = 1.5
     n_points: int = 1024
     seed: int = 0
 
@@ -206,37 +229,74 @@ class RefineConfig:
                         tolerance=self.tolerance, patience=self.patience, one_sided=True)
 
     def fitting_config(self) -> FittingConfig:
-        return FittingConfig(n_points=self.n_points, seed=self.seed, yaw=None, refine=self.do_config())
+        return FittingConfig(k=self.test_time_fit.k if self.test_time_fit else 5, n_points=self.n_points,
+                             seed=self.seed, yaw=None, refine=self.do_config() if self.enabled else None,
+                             test_time_fit=self.test_time_fit, confidence=self.confidence if self.assess else None)
+
+    @property
+    def active(self) -> bool:
+        return self.enabled or self.test_time_fit is not None or self.assess
+
+
+def _fit_objects(inputs: StageInputs, entries: Sequence[ResultEntry], height: float) -> List[FitObject]:
+    """The objects of ``entries`` with what the front-end knows: the gravity frame (floor at 0;
+    without a support stage the metric input frame, Z up, and no known support) and, for a room
+    scan, the viewpoint hint above the room's centre (the latest cloud's bounding box)."""
+    frame = latest_frame(inputs)
+    gravity, support = (frame.gravity_from_input, 0.0) if frame.gravity_from_input is not None \
+        else (frame.metric_from_input, None)
+    scene = None
+    if any("cloud" in r.outputs for r in inputs.upstream.values()):
+        scene = apply_transform(gravity, read_cloud(inputs.latest("cloud")[1]).points)
+    out = []
+    for e in entries:
+        pts = e.read_points(inputs.item_dir).points
+        view = None
+        if scene is not None and len(scene):
+            hint = scene_viewpoint(scene, apply_transform(gravity, pts), height)
+            view = None if hint is None else apply_transform(np.linalg.inv(gravity), hint)
+        out.append(FitObject(pts, e.result.world_from_object, e.instance, gravity_from_world=gravity,
+                             support_height=support, viewpoints=view))
+    return out
 
 
 class RefineStage(_ModelResources, Stage):
-    """Direct optimisation of every object's part boxes from the network's output (optional)."""
+    """Test-time fit, direct optimisation and confidence of every object (each optional)."""
 
     name = "refine"
-    version = 1
+    version = 2
     Config = RefineConfig
 
     def run(self, inputs: StageInputs, config: RefineConfig, workspace) -> StageResult:
         from_stage, results_path = inputs.latest("results")
         entries = read_results(results_path)
         _need_objects(self.name, inputs.item.name, len(entries))
-        if not config.enabled:
+        if not config.active:
             out = write_results(workspace.dir / RESULTS_FILE, entries)
             return StageResult(outputs={"results": out}, summary=_summary(entries, enabled=False, results_from=from_stage))
         fitter = self._fitter(inputs, config.fitting_config())
-        objects = [FitObject(e.read_points(inputs.item_dir).points, e.result.world_from_object, e.instance)
-                   for e in entries]
+        objects = _fit_objects(inputs, entries, config.viewpoint_height)
+        results = [e.result for e in entries]
+        extra: Dict[str, object] = {"enabled": config.enabled, "test_time_fit": config.test_time_fit is not None,
+                                    "results_from": from_stage}
         try:
-            refined = fitter.refine(objects, [e.result for e in entries])
+            if config.test_time_fit is not None:
+                results = fitter.test_time_fit(objects, results)
+                extra["test_time_steps"] = [int(r.fit["test_time_steps"]) for r in results]
+            if config.enabled:
+                results = fitter.refine(objects, results)
+                extra["mean_chamfer_scan_to_deformed_network"] = float(np.mean(
+                    [r.fit["chamfer_scan_to_deformed_network"] for r in results]))
+                extra["steps"] = [int(r.fit["refine_steps"]) for r in results]
+            if config.assess:
+                results = fitter.assess(objects, results)
+                extra["confidence"] = [round(float(r.confidence), 4) for r in results]
+                extra["match"] = [r.match for r in results]
         except InputError as e:
             raise StageError(self.name, e.reason, item=inputs.item.name) from e
-        results = _entries([(e.instance, e.points) for e in entries], refined)
-        out = write_results(workspace.dir / RESULTS_FILE, results)
-        summary = _summary(results, enabled=True, results_from=from_stage,
-                           mean_chamfer_scan_to_deformed_network=float(np.mean(
-                               [r.result.fit["chamfer_scan_to_deformed_network"] for r in results])),
-                           steps=[int(r.result.fit["refine_steps"]) for r in results])
-        return StageResult(outputs={"results": out}, summary=summary)
+        entries_out = _entries([(e.instance, e.points) for e in entries], results)
+        out = write_results(workspace.dir / RESULTS_FILE, entries_out)
+        return StageResult(outputs={"results": out}, summary=_summary(entries_out, **extra))
 
 
 def register_stages(registry) -> None:
