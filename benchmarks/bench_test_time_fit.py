@@ -10,9 +10,11 @@ instance labels (so the front-end's segmentation errors stay out of this compari
 gravity frame of the room (Z up, floor at 0, metres). Each object is fitted by the bundled model
 (``models.fitting.Fitter``) three ways, side by side in one run:
 
-* **default** — the current default chain: retrieve, yaw search (pose), the network's deformation;
-* **+ test-time fit (hint)** — the same, then the test-time fit of the top-5 candidates with the
-  viewpoint hint "open above and in front" (what a PLY without cameras gets);
+* **network** — the chain before the test-time fit: retrieve, yaw search (pose), the network's
+  deformation (the pipeline's default until this benchmark);
+* **+ test-time fit (hint)** — the pipeline's default now: the same, then the test-time fit of the top-5 candidates with the
+  viewpoint hint the pipeline gives a room scan without cameras (``scene_viewpoint``: 1.5 m above
+  the centre of the bounding box of the scan's object points, i.e. the support-free cloud);
 * **+ test-time fit (cameras)** — the same with the scanner's true camera positions and the view
   of every point.
 
@@ -25,15 +27,14 @@ shape's rotational symmetry about Z (as in ``bench_yaw.py``); the test-time fit'
 Calibration of the confidence (``models.confidence``): the features of every fit of the "hint"
 variant (natural retrieval) plus, as wrong matches, the same objects fitted with a wrong category
 hint (retrieval restricted to another category's sources); label = category right. The logistic
-weights are fitted on the rooms with even seeds and evaluated on the odd ones (and refitted on all
-for the default weights the table prints).
+weights (ridge ``RIDGE``) are fitted on the rooms with even seeds and evaluated on the odd ones
+(and refitted on all: the weights printed at the end, which ``ConfidenceConfig`` uses).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
-import sys
 import time
 from pathlib import Path
 from typing import Dict, List
@@ -51,15 +52,17 @@ from scan2cad_jrd.geometry.surface import sample_surface
 from scan2cad_jrd.io.atomic import write_text_atomic
 from scan2cad_jrd.models.confidence import FEATURES, ConfidenceConfig, confidence, fit_logistic
 from scan2cad_jrd.models.fitting import FitObject, Fitter, FittingConfig
-from scan2cad_jrd.models.test_time_fit import TestTimeFitConfig
+from scan2cad_jrd.models.test_time_fit import TestTimeFitConfig, scene_viewpoint
 from scan2cad_jrd.synth import scenes as scn
 from scan2cad_jrd.synth.scanner import ScannerConfig
 from scan2cad_jrd.training.poisson import PoissonConfig, poisson_samples
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "test_time_fit.md"
-VARIANTS = ("default", "hint", "cameras")
+VARIANTS = ("network", "hint", "cameras")
 N_SAMPLES = 4096
+RIDGE = 1.0  # the logistic fit's ridge: with ~80 fits and correlated features a weak one gave a
+# free-space weight of the wrong sign
 
 
 def room_objects(seed: int) -> List[dict]:
@@ -74,7 +77,7 @@ def room_objects(seed: int) -> List[dict]:
         sel = scan.instance == o.instance_id
         if sel.sum() < 200:
             continue
-        out.append({"room": seed, "instance": o.instance_id, "category": o.category, "points": scan.points[sel],
+        out.append({"room": seed, "instance": o.instance_id, "scene": scan.points[scan.instance >= 0], "category": o.category, "points": scan.points[sel],
                     "views": scan.view[sel], "cameras": cams, "truth": np.asarray(o.gt_points, np.float64),
                     "yaw": o.yaw, "family": o.source.meta.get("family", "")})
     return out
@@ -110,12 +113,14 @@ def fit_objects(fitter: Fitter, objs: List[dict], wrong_hint: bool = False) -> D
     """variant → (results, test-time fit seconds) of ``objs`` (one room); ``wrong_hint``: only the
     "hint" variant, each object with a wrong category hint."""
     plain, viewed = [], []
+    scene = np.concatenate([o["scene"] for o in objs[:1]])
     for o in objs:
         cat = None
         if wrong_hint:
             cats = [c for c in ("chair", "table", "cabinet") if c != o["category"]]
             cat = cats[(o["room"] + o["instance"]) % len(cats)]
-        plain.append(FitObject.from_points(o["points"], np.eye(4), o["instance"], cat))
+        hint = scene_viewpoint(scene, o["points"])
+        plain.append(FitObject.from_points(o["points"], np.eye(4), o["instance"], cat, viewpoints=hint))
         viewed.append(FitObject.from_points(o["points"], np.eye(4), o["instance"], cat, viewpoints=o["cameras"],
                                             point_views=o["views"]))
     posed = fitter.pose(plain)
@@ -123,7 +128,7 @@ def fit_objects(fitter: Fitter, objs: List[dict], wrong_hint: bool = False) -> D
     for v in (("hint",) if wrong_hint else VARIANTS):
         fobjs = viewed if v == "cameras" else plain
         t0 = time.perf_counter()
-        res = fitter.test_time_fit(fobjs, posed) if v != "default" else posed
+        res = fitter.test_time_fit(fobjs, posed) if v != "network" else posed
         out[v] = (fitter.assess(fobjs, res), time.perf_counter() - t0)
     return out
 
@@ -160,7 +165,7 @@ def run(args) -> Dict:
             calib.append({"room": seed, "right": (w.source_category or w.category) == o["category"],
                           "features": {k: w.fit[k] for k in FEATURES}})
             rows.append(row)
-        print(f"room {seed}: {len(objs)} objects; " + "; ".join(
+        print(f"room {seed}: {len(objs)} objects; running medians " + "; ".join(
             f"{v} mesh {np.median([r[v]['mesh'] for r in rows]):.3f}" for v in VARIANTS), flush=True)
     return {"rows": rows, "calibration": calib}
 
@@ -173,8 +178,8 @@ def calibrate(calib: List[dict]) -> Dict:
     train = [c for c in calib if c["room"] % 2 == 0]
     test = [c for c in calib if c["room"] % 2 == 1]
     out = {}
-    w_train = fit_logistic(_x(train), np.array([c["right"] for c in train], float)) if train else None
-    w_all = fit_logistic(_x(calib), np.array([c["right"] for c in calib], float))
+    w_train = fit_logistic(_x(train), np.array([c["right"] for c in train], float), l2=RIDGE) if train else None
+    w_all = fit_logistic(_x(calib), np.array([c["right"] for c in calib], float), l2=RIDGE)
     out["weights_all"] = w_all.tolist()
     out["weights_train"] = None if w_train is None else w_train.tolist()
     for name, items, w in (("held-out (odd rooms)", test, w_train), ("all (refit)", calib, w_all)):
@@ -213,10 +218,10 @@ def report(data: Dict, cal: Dict, args, load0: float, load1: float) -> str:
                           "errors excluded); chamfer ×10⁻² vs the complete truth, truth-normalised, 4096 samples a side"])
     pois = [r["poisson"] for r in rows]
     lines += ["## Mesh vs complete truth", "",
-              "| variant | median chamfer ×10⁻² | mean | median / default | category right | better than Poisson "
+              "| variant | median chamfer ×10⁻² | mean | median / network | category right | better than Poisson "
               "| median / Poisson | yaw err median ° | within 15° | fit s / object |",
               "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    med_def = _med([r["default"]["mesh"] for r in rows])
+    med_def = _med([r["network"]["mesh"] for r in rows])
     for v in VARIANTS:
         m = [r[v]["mesh"] for r in rows]
         pairs = [(a, b) for a, b in zip(m, pois) if np.isfinite(a) and np.isfinite(b)]
@@ -225,17 +230,17 @@ def report(data: Dict, cal: Dict, args, load0: float, load1: float) -> str:
         cat = sum(r[v]["category"] == r["category"] for r in rows)
         secs = np.mean([r[v]["seconds_per_object"] for r in rows])
         lines.append(f"| {v} | {_med(m):.3f} | {np.nanmean(m):.3f} | {_med(m) / med_def:.2f} | {cat}/{len(rows)} | "
-                     f"{better}/{len(pairs)} | {_med(m) / _med(pois):.2f} | {_med(yaw):.1f} | "
+                     f"{better}/{len(pairs)} ({better / max(1, len(pairs)):.0%}) | {_med(m) / _med(pois):.2f} | {_med(yaw):.1f} | "
                      f"{np.mean(np.asarray(yaw) <= 15):.0%} | {secs:.2f} |")
     lines += ["", f"Poisson surface of the scan points: median {_med(pois):.3f}, mean {np.nanmean(pois):.3f} "
               f"({sum(np.isfinite(pois))} reconstructions).", ""]
     for v in ("hint", "cameras"):
-        ratio = [r[v]["mesh"] / r["default"]["mesh"] for r in rows]
-        lines.append(f"- {v}: per-object ratio to default, median {_med(ratio):.2f}; improved "
+        ratio = [r[v]["mesh"] / r["network"]["mesh"] for r in rows]
+        lines.append(f"- {v}: per-object ratio to network, median {_med(ratio):.2f}; improved "
                      f"{sum(x < 0.95 for x in ratio)}, worse {sum(x > 1.05 for x in ratio)}, about equal "
                      f"{sum(0.95 <= x <= 1.05 for x in ratio)} of {len(ratio)}")
     by_cat = sorted({r["category"] for r in rows})
-    lines += ["", "Per category, median chamfer ×10⁻² (default / hint / cameras / Poisson):", ""]
+    lines += ["", "Per category, median chamfer ×10⁻² (network / hint / cameras / Poisson):", ""]
     for c in by_cat:
         sel = [r for r in rows if r["category"] == c]
         lines.append(f"- {c} ({len(sel)}): " + " / ".join(f"{_med([r[v]['mesh'] for r in sel]):.3f}" for v in VARIANTS)
@@ -243,7 +248,8 @@ def report(data: Dict, cal: Dict, args, load0: float, load1: float) -> str:
     lines += ["", "## Confidence calibration", "",
               f"{len(data['calibration'])} fits: the 'hint' variant's natural fits plus the same objects fitted with a "
               "wrong category hint (retrieval restricted to another category). Label: category right. Features "
-              f"{', '.join(FEATURES)}; logistic weights fitted on the even rooms, evaluated on the odd ones.", "",
+              f"{', '.join(FEATURES)}; logistic weights (ridge {RIDGE:g}) fitted on the even rooms, evaluated on the odd "
+              "ones.", "",
               "| set | fits | right | precision of 'ok' | recall of 'ok' | wrong flagged 'no good match' |",
               "|---|---:|---:|---:|---:|---:|"]
     for name in ("held-out (odd rooms)", "all (refit)"):

@@ -20,8 +20,8 @@ on the objective (all distances in canonical units: the scanned object's boundin
   by which a sample lies in front of the observed surface as seen from the sensor
   (:mod:`scan2cad_jrd.geometry.free_space`; the viewpoints are the scan's cameras when known —
   synthetic scans carry them; for a room scan the pipeline passes :func:`scene_viewpoint`, a
-  point above the room's centre — else the hint "open above and in front": one viewpoint above
-  the object's front, see :func:`hint_viewpoints`);
+  point above the room's centre — else, when ``viewpoint_hint`` asks for it, the hint "open above
+  and in front": one viewpoint above the object's front, see :func:`hint_viewpoints`);
 * **support contact** (weight ``support_weight``): the squared gap between the shape's bottom (the
   mean height of its ``support_samples`` lowest samples) and the support plane — the floor at
   z = 0 of the gravity frame, or never higher than the lowest scan point. It applies only when the
@@ -77,10 +77,14 @@ class TestTimeFitConfig:
     prior_weight : term weights; support_gap : the support term applies when the scan's lowest
     point is at most this far above the support; support_samples : lowest samples averaged as the
     shape's bottom; n_shape_samples : source samples per shape during the optimisation (a fixed
-    seeded subset); viewpoint_hint : what an object without viewpoints gets: "front_above" (one
-    viewpoint ``hint_distance`` object diagonals from its centre, in front of it and
-    ``hint_elevation_deg`` above) or "none" (no free-space term); seed : the subsets.
+    seeded subset); viewpoint_hint : what an object without viewpoints gets: "none" (the default:
+    no free-space term) or "front_above" (one viewpoint ``hint_distance`` object diagonals from its
+    centre, in front of it and ``hint_elevation_deg`` above — on generated rooms this guess of
+    where the sensor was made the fits worse than no free-space term, because the canonical front
+    is often not the side the sensor saw); seed : the subsets.
     """
+
+    __test__ = False  # not a pytest test class, whatever its name
 
     k: int = 5
     steps: int = 40
@@ -102,7 +106,7 @@ class TestTimeFitConfig:
     symmetry_weight: float = 1.0
     prior_weight: float = 0.1
     n_shape_samples: int = 512
-    viewpoint_hint: str = "front_above"
+    viewpoint_hint: str = "none"
     hint_elevation_deg: float = 35.0
     hint_distance: float = 2.5
     seed: int = 0

@@ -89,7 +89,11 @@ def test_fit_figures_match_a_kdtree_recomputation(small, scans):
         assert np.linalg.norm(np.ptp(canon, axis=0)) == pytest.approx(1.0, rel=1e-9)
         np.testing.assert_allclose(res.world_from_object[2, :3] / np.linalg.norm(res.world_from_object[2, :3]),
                                    [0, 0, 1], atol=1e-9)
-        assert res.source_id in db.ids and res.category == db.get(res.source_id).category
+        # the assessment marks poor fits (this untrained model makes many) "no good match", category "unknown"
+        assert res.match in ("ok", "no good match") and 0.0 <= res.confidence <= 1.0
+        shown = res.category if res.match == "ok" else res.source_category
+        assert res.source_id in db.ids and shown == db.get(res.source_id).category
+        assert (res.category == "unknown") == (res.match == "no good match")
         assert len(res.runners_up) == 2 and res.source_id not in res.runners_up
         samples = _deform_ref(db.geometry(res.source_id), res.part_parameters)
         target = object_targets([canon], [obj.instance], cfg.n_points, cfg.seed)[0]
@@ -124,7 +128,8 @@ def test_a_batch_fits_each_object_as_it_fits_alone(small, scans):
 
 
 def test_steps_chain_into_fit_many(small, scans):
-    """fit_many == pose (yaw search) then refine; without yaw it is retrieve_deform in the given frame."""
+    """fit_many == pose (yaw search), refine, then the assessment; without yaw it is retrieve_deform
+    in the given frame (then the assessment)."""
     path, db = small
     loaded = load_model(path)
     do = DOConfig(steps=15, one_sided=True)
@@ -132,13 +137,13 @@ def test_steps_chain_into_fit_many(small, scans):
     full = Fitter(loaded, db, FittingConfig(n_points=128, refine=do))
     posed = full.pose([obj])
     refined = full.refine([obj], posed)
-    assert [r.to_json() for r in full.fit_many([obj])] == [r.to_json() for r in refined]
+    assert [r.to_json() for r in full.fit_many([obj])] == [r.to_json() for r in full.assess([obj], refined)]
     f = refined[0].fit
     assert f["chamfer_scan_to_deformed"] <= f["chamfer_scan_to_deformed_network"] + 1e-12
     assert f["chamfer_scan_to_deformed_network"] == pytest.approx(posed[0].fit["chamfer_scan_to_deformed"], rel=1e-4)
     no_yaw = Fitter(loaded, db, FittingConfig(n_points=128, yaw=None))
     (r,) = no_yaw.fit_many([obj])
-    assert r.to_json() == no_yaw.retrieve_deform([obj])[0].to_json()
+    assert r.to_json() == no_yaw.assess([obj], no_yaw.retrieve_deform([obj]))[0].to_json()
     np.testing.assert_array_equal(r.world_from_object, obj.world_from_object)
     assert "yaw_deg" not in r.fit
 

@@ -144,7 +144,7 @@ def test_refine_improves_the_fit_and_can_be_switched_off(tiny, batch):
         np.testing.assert_array_equal(ref.result.world_from_object, pose.result.world_from_object)
     (ref,) = _results(tmp / "out", "hinted_objects", "06_refine")
     assert ref.result.fit["chamfer_scan_to_deformed"] < 0.9 * ref.result.fit["chamfer_scan_to_deformed_network"]
-    off = write_pipeline(tmp / "off.toml", STAGES, {"refine": {"enabled": False}}, accepts=("objects",))
+    off = write_pipeline(tmp / "off.toml", STAGES, {"refine": {"enabled": False, "assess": False}}, accepts=("objects",))
     res = run_batch([tmp / "inputs" / "turned_objects"], tmp / "out_off", pipeline=off,
                     options=RunOptions(progress=False, resources=files.resources()))
     assert res.ok
@@ -152,6 +152,18 @@ def test_refine_improves_the_fit_and_can_be_switched_off(tiny, batch):
     (ref,) = _results(tmp / "out_off", "turned_objects", "06_refine")
     assert ref.result.to_json() == pose.result.to_json()
     assert next(s.summary for s in res.statuses[0].stages if s.name == "refine")["enabled"] is False
+    # the default (DO off, assessment on) keeps the network's fit and only adds its confidence
+    assess_only = write_pipeline(tmp / "assess.toml", STAGES, {}, accepts=("objects",))
+    res = run_batch([tmp / "inputs" / "turned_objects"], tmp / "out_assess", pipeline=assess_only,
+                    options=RunOptions(progress=False, resources=files.resources()))
+    assert res.ok
+    (pose,) = _results(tmp / "out_assess", "turned_objects", "05_pose")
+    (ref,) = _results(tmp / "out_assess", "turned_objects", "06_refine")
+    assert ref.result.source_id == pose.result.source_id and pose.result.match == "unchecked"
+    np.testing.assert_array_equal(ref.result.part_parameters, pose.result.part_parameters)
+    np.testing.assert_array_equal(ref.result.world_from_object, pose.result.world_from_object)
+    assert ref.result.match in ("ok", "no good match") and 0.0 <= ref.result.confidence <= 1.0
+    assert {"coverage@0.02", "coverage@0.05", "violating_share", "size_d2", "log_chamfer"} <= set(ref.result.fit)
 
 
 def test_model_and_database_load_once_per_worker(batch):
@@ -258,7 +270,8 @@ def test_two_worker_processes_load_the_model_once_each(tiny, batch, tmp_path):
 
 def test_fitter_gives_what_the_stages_give_on_a_partial_scan(tiny, tmp_path):
     """A virtual partial scan of an unseen chair and table, turned and moved: the library's Fitter
-    on the same points reproduces each model stage's results.json (retrieve_deform, pose, refine)."""
+    on the same points reproduces each model stage's results.json (retrieve_deform, pose, refine +
+    assessment)."""
     files, db, _ = tiny
     inputs = tmp_path / "inputs"
     raw = {}
@@ -289,6 +302,10 @@ def test_fitter_gives_what_the_stages_give_on_a_partial_scan(tiny, tmp_path):
         assert rd.retrieve_deform([obj])[0].to_json() == staged["04_retrieve_deform"]
         posed = pose.pose([obj])
         assert posed[0].to_json() == staged["05_pose"]
-        assert refine.refine([obj], posed)[0].to_json() == staged["06_refine"]
+        # the refine stage also assesses; without a support stage the objects carry the metric input
+        # frame (Z up) and no known support
+        placed = FitObject(obj.points, obj.world_from_object, obj.instance, gravity_from_world=np.eye(4),
+                           support_height=None)
+        assert refine.assess([placed], refine.refine([placed], posed))[0].to_json() == staged["06_refine"]
         # from the raw points: the canonical frame of the canonicalise stage, the same fit
         np.testing.assert_allclose(FitObject.from_points(pts).world_from_object, obj.world_from_object, atol=1e-12)

@@ -5,9 +5,9 @@
   sources per object (the runners-up are recorded), the top-1 deformed; objects of one item batched.
 * ``pose`` — :meth:`~scan2cad_jrd.models.fitting.Fitter.pose`: yaw hypotheses scored by the fit of
   the retrieved and deformed source; the object is retrieved and deformed again in the best one.
-* ``refine`` — the last model step: the optional test-time fit
-  (:meth:`~scan2cad_jrd.models.fitting.Fitter.test_time_fit`, a ``test_time_fit`` table turns it
-  on), the optional direct optimisation (:meth:`~scan2cad_jrd.models.fitting.Fitter.refine`,
+* ``refine`` — the last model step: the test-time fit
+  (:meth:`~scan2cad_jrd.models.fitting.Fitter.test_time_fit`, on by default; ``test_time_fit``
+  table: its settings), the optional direct optimisation (:meth:`~scan2cad_jrd.models.fitting.Fitter.refine`,
   ``one_sided=True``, ``enabled``) and the confidence of every result
   (:meth:`~scan2cad_jrd.models.fitting.Fitter.assess`, ``assess``, on by default: poor fits become
   "no good match" with category "unknown"). The objects carry the support stage's gravity frame
@@ -191,9 +191,9 @@ class RefineConfig:
     fit confidence.
 
     test_time_fit : the test-time fit of the top candidates against the scan (pose, part boxes,
-    free space, support; :class:`~scan2cad_jrd.models.test_time_fit.TestTimeFitConfig`); None, the
-    default: not run — on generated rooms it did not lower the median chamfer to the complete truth
-    (``benchmarks/results/test_time_fit.md``), so a ``[stages.refine.test_time_fit]`` table turns it on;
+    free space, support; :class:`~scan2cad_jrd.models.test_time_fit.TestTimeFitConfig`), on by
+    default: on generated rooms it lowered the median chamfer to the complete truth and the yaw
+    error (``benchmarks/results/test_time_fit.md``);
     enabled : run the direct optimisation (false, the default: pass the results through). One-sided
     DO pulls the boxes onto the seen points only; against the complete truth of generated scans it
     was mixed — it improved 8 of 21 objects with an early checkpoint of the bundled model's training
@@ -207,7 +207,7 @@ class RefineConfig:
     (:func:`~scan2cad_jrd.models.test_time_fit.scene_viewpoint`);
     n_points, seed : the object points fitted (seeded resample)."""
 
-    test_time_fit: Optional[TestTimeFitConfig] = None
+    test_time_fit: Optional[TestTimeFitConfig] = field(default_factory=TestTimeFitConfig)
     enabled: bool = False
     steps: int = 100
     lr: float = 5e-3

@@ -1,0 +1,196 @@
+"""The test-time fit, the free-space maps and the fit confidence, on hand-built box sources (no
+database, no trained model).
+
+Known answers: a scan of a known deformed source moved by a known pose (yaw 10°, shift 5 % of the
+diagonal, scale 1.1) is fitted back to that pose and the one-sided distance drops; a batch of
+pairs fits each pair as it fits alone; a shape behind the observed surface has no free-space
+violation and one in front has the depth it sticks out minus the margin; the confidence is high
+for the true shape and low for a bulky one that fills the seen free space at an implausible size;
+the logistic calibration recovers known weights."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from scan2cad_jrd.database.contacts import contact_constraints, nullspace_projection
+from scan2cad_jrd.geometry.chamfer import one_sided_chamfer
+from scan2cad_jrd.geometry.deform import deform_samples, params_from_raw
+from scan2cad_jrd.geometry.free_space import DepthMapConfig, build_depth_maps, free_space_violation
+from scan2cad_jrd.models.confidence import (FEATURES, ConfidenceConfig, category_sizes, confidence, fit_logistic,
+                                            scan_size_warning, size_d2, verdict)
+from scan2cad_jrd.models.test_time_fit import (FitProblem, TestTimeFitConfig, evaluate_shapes, fit_pairs,
+                                               rotation_z_torch, scene_viewpoint)
+from scan2cad_jrd.structures.source_batch import collate_sources
+from scan2cad_jrd.training.sampling import box_source_geometry
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def chair(seed: int, n_samples: int = 1024, sample_seed: int = 0):
+    """A 3-part chair-like source about a unit diagonal (seat, back on the seat's rear edge, a leg
+    block under it), symmetric about x = 0, with its contact-preserving projection."""
+    rng = np.random.default_rng(seed)
+    sw, sd, st = rng.uniform(0.2, 0.25), rng.uniform(0.2, 0.25), rng.uniform(0.03, 0.05)
+    bt, bh = rng.uniform(0.03, 0.05), rng.uniform(0.18, 0.25)
+    lw, lh = rng.uniform(0.06, 0.1), rng.uniform(0.15, 0.2)
+    c = np.array([[0.0, 0.0, 0.0], [0.0, sd - bt, st + bh], [0.0, 0.0, -st - lh]])
+    h = np.array([[sw, sd, st], [sw, bt, bh], [lw, lw, lh]])
+    pairs = np.array([[0, 1], [0, 2]])
+    joints = np.array([[0.0, sd - bt, st], [0.0, 0.0, -st]])
+    proj = nullspace_projection(contact_constraints(pairs, joints, c, h), 18).astype(np.float32)
+    return box_source_geometry(c, h, n_samples, np.random.default_rng(sample_seed), projection=proj,
+                               symmetry_plane=np.array([1.0, 0.0, 0.0, 0.0], np.float32))
+
+
+def moved(points: torch.Tensor, yaw_deg: float, shift, scale) -> torch.Tensor:
+    """(B, S, 3) ``R_z(yaw) (scale ⊙ p) + shift``."""
+    rot = rotation_z_torch(torch.full((points.shape[0],), math.radians(yaw_deg)))
+    s = torch.as_tensor(scale, dtype=points.dtype)
+    return torch.einsum("bij,bsj->bsi", rot, points * s) + torch.as_tensor(shift, dtype=points.dtype)
+
+
+def _plain(**kw) -> TestTimeFitConfig:
+    """A config without the scan-independent terms (no maps or support in these problems)."""
+    base = dict(free_space_weight=0.0, support_weight=0.0, n_fit_points=1024, n_shape_samples=1024)
+    base.update(kw)
+    return TestTimeFitConfig(**base)
+
+
+def test_recovers_a_known_pose_and_lowers_the_one_sided_distance():
+    geom, scan_geom = chair(1), chair(1, n_samples=2048, sample_seed=5)  # same boxes, other samples
+    batch, scan_batch = collate_sources([geom]), collate_sources([scan_geom])
+    raw = 0.03 * torch.from_numpy(np.random.default_rng(2).standard_normal((1, 3, 6)).astype(np.float32))
+    truth = params_from_raw(batch, raw, 1.0)
+    shift = [0.05, -0.03, 0.02]
+    target = moved(deform_samples(scan_batch, truth), 10.0, shift, 1.1)
+    cfg = _plain(steps=300, patience=40, max_shift=0.1, prior_weight=1.0, lr_pose=0.02)
+    problem = FitProblem(batch, target, torch.zeros(1, dtype=torch.int64), raw, None, torch.full((1,), float("nan")))
+    out = fit_pairs(problem, cfg)
+    assert math.degrees(float(out.yaw[0])) == pytest.approx(10.0, abs=1.0)
+    np.testing.assert_allclose(out.shift[0].numpy(), shift, atol=0.01)
+    np.testing.assert_allclose(out.scale[0].numpy(), [1.1, 1.1, 1.1], atol=0.02)
+    before = float(one_sided_chamfer(target, deform_samples(batch, truth)))
+    fitted = moved(deform_samples(batch, out.params), math.degrees(float(out.yaw[0])), out.shift[0], 1.0)
+    after = float(one_sided_chamfer(target, fitted))
+    floor = float(one_sided_chamfer(target, moved(deform_samples(batch, truth), 10.0, shift, 1.1)))  # true pose
+    assert after < 0.4 * before and after < 1.1 * floor
+    assert float(out.terms["chamfer"][0]) == pytest.approx(after, rel=1e-3)
+
+
+def test_a_batch_of_pairs_fits_each_pair_as_it_fits_alone():
+    geoms = [chair(s) for s in (3, 4, 5)]
+    batch = collate_sources(geoms)
+    rng = np.random.default_rng(7)
+    raw = 0.02 * torch.from_numpy(rng.standard_normal((3, 3, 6)).astype(np.float32))
+    targets = moved(deform_samples(batch, params_from_raw(batch, raw, 1.0)), 6.0, [0.02, 0.0, -0.01], 1.05)
+    targets = targets[:, :400]  # partial: a different subset of each shape
+    owner = torch.tensor([0, 0, 1])  # two candidates of object 0, one of object 1
+    support = torch.tensor([float(targets[0, :, 2].min()), float("nan")])
+    cfg = TestTimeFitConfig(free_space_weight=0.0, steps=25, n_shape_samples=1024)
+    both = fit_pairs(FitProblem(batch, targets, owner, torch.zeros_like(raw), None, support), cfg)
+    for i in range(3):
+        one = collate_sources([geoms[i]])
+        alone = fit_pairs(FitProblem(one, targets[i:i + 1], owner[i:i + 1], torch.zeros((1, 3, 6)), None, support), cfg)
+        np.testing.assert_allclose(both.params[i].numpy(), alone.params[0].numpy(), atol=1e-5)
+        np.testing.assert_allclose(both.yaw[i].item(), alone.yaw[0].item(), atol=1e-6)
+        np.testing.assert_allclose(both.score[i].item(), alone.score[0].item(), rtol=1e-5)
+        assert int(both.steps[i]) == int(alone.steps[0])
+
+
+def _wall(n: int = 4000, seed: int = 0) -> np.ndarray:
+    """(n, 3) points of a 1 x 1 patch in the plane y = 0."""
+    xz = np.random.default_rng(seed).uniform(-0.5, 0.5, (n, 2))
+    return np.stack([xz[:, 0], np.zeros(n), xz[:, 1]], 1)
+
+
+def test_free_space_is_zero_behind_the_scan_and_the_overhang_in_front():
+    cfg = DepthMapConfig(margin=0.03)
+    maps = build_depth_maps([_wall()], [np.array([[0.0, -3.0, 0.0]])], config=cfg)
+    xz = np.random.default_rng(1).uniform(-0.3, 0.3, (500, 2))
+    owner = torch.zeros(1, dtype=torch.int64)
+
+    def at(y):
+        pts = np.stack([xz[:, 0], np.full(len(xz), y), xz[:, 1]], 1)
+        return torch.tensor(pts[None], dtype=torch.float32, requires_grad=True)
+
+    behind = free_space_violation(at(0.2), maps, owner).detach()
+    assert float(behind.abs().max()) == 0.0
+    on = free_space_violation(at(-0.02), maps, owner).detach()  # within the margin: sensor noise
+    assert float(on.max()) == 0.0
+    front = at(-0.2)
+    v = free_space_violation(front, maps, owner)
+    np.testing.assert_allclose(v.detach().numpy(), 0.2 - cfg.margin, atol=1e-5)
+    v.sum().backward()  # the gradient pushes the samples back (+y, away from the sensor)
+    np.testing.assert_allclose(front.grad[0, :, 1].numpy(), -1.0, atol=1e-5)
+    # outside the seen patch, nothing is known
+    far = torch.tensor([[[2.0, -0.2, 0.0]]])
+    assert float(free_space_violation(far, maps, owner).max()) == 0.0
+    # the view that saw each point: a second view that saw nothing tests nothing
+    maps2 = build_depth_maps([_wall()], [np.array([[0.0, -3.0, 0.0], [0.0, 3.0, 0.0]])],
+                             [np.zeros(4000, np.int64)], config=cfg)
+    assert maps2.valid.tolist() == [[True, False]]
+    np.testing.assert_allclose(free_space_violation(at(-0.2), maps2, owner).detach().numpy(), 0.2 - cfg.margin,
+                               atol=1e-5)
+
+
+def test_confidence_is_high_for_the_true_shape_and_low_for_a_bulky_implausible_one():
+    geom = chair(8)
+    box = box_source_geometry(np.zeros((1, 3)), np.array([[0.3, 0.35, 0.45]]), 1024, np.random.default_rng(0))
+    batch = collate_sources([geom, box])
+    params = batch.default_params.clone()
+    truth = deform_samples(collate_sources([chair(8, 2048, 3)]), collate_sources([chair(8, 2048, 3)]).default_params)
+    cam = np.array([0.0, -3.0, 1.0])
+    seen = truth[0].numpy()[truth[0].numpy()[:, 1] < 0.1]  # the front half, as a sensor in front sees it
+    maps = build_depth_maps([seen], [cam[None]])
+    target = torch.from_numpy(np.ascontiguousarray(seen[:800], np.float32))[None].expand(2, -1, -1)
+    figs = evaluate_shapes(batch, params, target, torch.zeros(2, dtype=torch.int64), maps,
+                           torch.full((1,), float("nan")), TestTimeFitConfig())
+    assert figs["violating_share"][0] == 0.0 and figs["violating_share"][1] > 0.02
+    sizes = category_sizes(["chair"] * 3, np.array([[0.5, 0.5, 0.9], [0.55, 0.5, 0.85], [0.45, 0.55, 0.95]]))
+    chair_ext = np.array([0.5, 0.5, 0.9])
+    d2 = [float(size_d2(sizes, chair_ext)[0]), float(size_d2(sizes, 3 * chair_ext)[0])]
+    feats = [{"coverage@0.02": figs["coverage@0.02"][i], "coverage@0.05": figs["coverage@0.05"][i],
+              "violating_share": figs["violating_share"][i], "size_d2": d2[i],
+              "log_chamfer": math.log10(max(figs["chamfer"][i], 1e-12))} for i in range(2)]
+    cfg = ConfidenceConfig()
+    good, bad = confidence(feats[0], cfg), confidence(feats[1], cfg)
+    assert good > 0.8 and bad < 0.2
+    assert verdict(good, cfg) == "ok" and verdict(bad, cfg) == "no good match"
+    # every object implausibly sized for every category: the scan gets a warning, else none
+    assert scan_size_warning([d2[1], d2[1]], cfg) is not None
+    assert scan_size_warning([d2[0], d2[1]], cfg) is None and scan_size_warning([], cfg) is None
+
+
+def test_logistic_calibration_recovers_known_weights():
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((20000, 3))
+    w = np.array([0.5, 2.0, -1.0, 0.0])
+    p = 1.0 / (1.0 + np.exp(-(w[0] + x @ w[1:])))
+    y = rng.random(len(x)) < p
+    np.testing.assert_allclose(fit_logistic(x, y, l2=0.0), w, atol=0.1)
+    assert len(ConfidenceConfig().weights) == len(FEATURES) + 1
+
+
+def test_scene_viewpoint_hint():
+    room = np.array([[-2.0, -2.0, 0.0], [2.0, 2.0, 1.0]])
+    obj = np.array([[1.5, 1.5, 0.0], [1.9, 1.9, 0.8]])
+    np.testing.assert_allclose(scene_viewpoint(room, obj, 1.5), [[0.0, 0.0, 1.5]])
+    # the scan's centre inside the object's footprint (a single-object scan): no hint
+    assert scene_viewpoint(obj, obj) is None
+
+
+def test_config_rejects_bad_values():
+    for bad in ({"k": 0}, {"robust_scale": 0.0}, {"viewpoint_hint": "behind"}, {"free_space_weight": -1.0}):
+        with pytest.raises(ValueError):
+            TestTimeFitConfig(**bad)
+    with pytest.raises(ValueError):
+        ConfidenceConfig(weights=(1.0, 2.0))
