@@ -524,7 +524,8 @@ class Fitter:
                              torch.from_numpy(scene.support_z))
         out = fit_pairs(problem, cfg)
         score = np.where(ids.reshape(-1) >= 0, out.score.numpy(), np.inf).reshape(t_n, k)
-        figs = evaluate_shapes(full, out.params, targets, problem.owner, scene.maps, problem.support_z, cfg)
+        figs = evaluate_shapes(full, out.params, targets, problem.owner, scene.maps, problem.support_z, cfg,
+                               yaw=out.yaw, shift=out.shift)
         results_out = []
         for t, (o, r) in enumerate(zip(objs, results)):
             order = [int(j) for j in np.argsort(score[t], kind="stable") if np.isfinite(score[t, j])]

@@ -325,13 +325,19 @@ def _objective(t: Dict[str, torch.Tensor], config: TestTimeFitConfig) -> torch.T
 
 def evaluate_shapes(batch: SourceBatch, params: torch.Tensor, targets: torch.Tensor, owner: torch.Tensor,
                     maps: Optional[DepthMaps], support_z: torch.Tensor, config: TestTimeFitConfig,
-                    thresholds: Sequence[float] = (0.02, 0.05)) -> Dict[str, np.ndarray]:
-    """The figures (each (B,) float64) of shapes ``params`` (B, P, 6) as they are (no pose) against
-    their objects' ``targets`` (B, N, 3): the terms of :func:`shape_terms` (no symmetry term), the
-    ``score`` and ``coverage@t`` (share of scan points within ``t`` of a shape sample) for each of
-    ``thresholds``."""
+                    thresholds: Sequence[float] = (0.02, 0.05), yaw: Optional[torch.Tensor] = None,
+                    shift: Optional[torch.Tensor] = None) -> Dict[str, np.ndarray]:
+    """The figures (each (B,) float64) of shapes ``params`` (B, P, 6), turned by ``yaw`` (B,) and
+    moved by ``shift`` (B, 3) when given, against their objects' ``targets`` (B, N, 3): the terms
+    of :func:`shape_terms` (no symmetry term), the ``score`` and ``coverage@t`` (share of scan
+    points within ``t`` of a shape sample) for each of ``thresholds``."""
+    pose = None
+    if yaw is not None or shift is not None:
+        b = params.shape[0]
+        pose = _Pose(torch.zeros(b) if yaw is None else yaw, torch.zeros((b, 3)) if shift is None else shift,
+                     torch.ones((b, 3)))
     with torch.no_grad():
-        t = shape_terms(batch, params, targets, owner, maps, support_z, config)
+        t = shape_terms(batch, params, targets, owner, maps, support_z, config, pose)
         out = {k: v.double().numpy() for k, v in t.items() if k not in ("d2", "idx")}
         out["score"] = _score(t, config).double().numpy()
         for th in thresholds:

@@ -26,6 +26,7 @@ from scan2cad_jrd.models.deformation import DeformationConfig, n_parts_of
 from scan2cad_jrd.models.fitting import FitObject, Fitter, FittingConfig, object_targets
 from scan2cad_jrd.models.joint_model import JointModel, RetrievalConfig, read_database_record, save_joint_model
 from scan2cad_jrd.models.loading import load_model
+from scan2cad_jrd.models.test_time_fit import TestTimeFitConfig
 from scan2cad_jrd.pipeline.executors import SerialExecutor
 from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
 from scan2cad_jrd.synth.scanner import ScannerConfig
@@ -297,3 +298,37 @@ def test_run_with_a_lost_recorded_database_fails_naming_the_model(small, scans, 
     err = res.statuses[0].error
     assert err["stage"] == "retrieve_deform" and err["type"] == "InputError"
     assert model.name in err["message"] and "--db" in err["message"] and "db.h5" in err["message"]
+
+
+def test_test_time_fit_batched_equals_alone_and_records_its_candidates(small, scans):
+    """The Fitter's test-time fit: a batch of objects fits each as it fits alone; each result keeps
+    its candidates best first (runners-up in the same order); its figure is the KD-tree one-sided
+    chamfer of the returned boxes in the returned frame; the frame stays a gravity-aligned similarity."""
+    path, db = small
+    cfg = FittingConfig(k=3, n_points=256, test_time_fit=TestTimeFitConfig(k=3, steps=12, n_fit_points=128))
+    fitter = Fitter(load_model(path), db, cfg)
+    objs = [FitObject.from_points(p, np.eye(4), instance=i) for i, p in enumerate(scans)]
+    posed = fitter.pose(objs)
+    both = fitter.test_time_fit(objs, posed)
+    alone = [fitter.test_time_fit([o], [p])[0] for o, p in zip(objs, posed)]
+    for obj, a, b in zip(objs, both, alone):
+        assert a.source_id == b.source_id and a.runners_up == b.runners_up
+        np.testing.assert_allclose(a.part_parameters, b.part_parameters, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(a.world_from_object, b.world_from_object, atol=1e-9)
+        scores = [c.score for c in a.candidates]
+        assert len(a.candidates) == 3 and scores == sorted(scores)
+        assert a.candidates[0].source_id == a.source_id and a.runners_up == [c.source_id for c in a.candidates[1:]]
+        assert a.fit["test_time_score"] == pytest.approx(scores[0])
+        m = a.world_from_object
+        np.testing.assert_allclose(m[2, :3] / np.linalg.norm(m[2, :3]), [0, 0, 1], atol=1e-9)
+        np.testing.assert_allclose(m[:3, :3].T @ m[:3, :3], np.eye(3) * np.linalg.norm(m[:3, 0]) ** 2, atol=1e-9)
+        canon = obj.canonical_points(a.world_from_object)
+        target = object_targets([canon], [obj.instance], cfg.n_points, cfg.seed)[0]
+        samples = _deform_ref(db.geometry(a.source_id), a.part_parameters)
+        assert a.fit["chamfer_scan_to_deformed"] == pytest.approx(_one_sided_reference(target, samples), rel=1e-3,
+                                                                  abs=1e-8)
+    # fit_many chains pose, the test-time fit and the assessment
+    chained = fitter.fit_many(objs)
+    assert [r.to_json() for r in chained] == [r.to_json() for r in fitter.assess(objs, both)]
+    with pytest.raises(InputError, match="test_time_fit"):
+        Fitter(fitter.model, db, FittingConfig(k=3)).test_time_fit(objs, posed)

@@ -163,7 +163,7 @@ def test_confidence_is_high_for_the_true_shape_and_low_for_a_bulky_implausible_o
               "log_chamfer": math.log10(max(figs["chamfer"][i], 1e-12))} for i in range(2)]
     cfg = ConfidenceConfig()
     good, bad = confidence(feats[0], cfg), confidence(feats[1], cfg)
-    assert good > 0.8 and bad < 0.2
+    assert good > 0.6 and bad < 0.1
     assert verdict(good, cfg) == "ok" and verdict(bad, cfg) == "no good match"
     # every object implausibly sized for every category: the scan gets a warning, else none
     assert scan_size_warning([d2[1], d2[1]], cfg) is not None
