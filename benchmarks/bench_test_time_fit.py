@@ -12,11 +12,11 @@ gravity frame of the room (Z up, floor at 0, metres). Each object is fitted by t
 
 * **network** — the chain before the test-time fit: retrieve, yaw search (pose), the network's
   deformation (the pipeline's default until this benchmark);
-* **+ test-time fit (hint)** — the pipeline's default now: the same, then the test-time fit of the top-5 candidates with the
-  viewpoint hint the pipeline gives a room scan without cameras (``scene_viewpoint``: 1.5 m above
-  the centre of the bounding box of the scan's object points, i.e. the support-free cloud);
-* **+ test-time fit (cameras)** — the same with the scanner's true camera positions and the view
-  of every point.
+* **fit** — the pipeline's default now: the same, then the test-time fit of the top-5 candidates
+  with what a scan file gives: the floor (support term), no cameras (no free-space term);
+* **scene_hint** — the same with the viewpoint hint for room scans (``scene_viewpoint``: 1.5 m above
+  the centre of the bounding box of the scan's object points; the refine stage's ``viewpoint_hint``);
+* **cameras** — the same with the scanner's true camera positions and the view of every point.
 
 Per object: chamfer ×10⁻² of the fitted mesh (the source's part meshes deformed and placed, 4096
 area-uniform samples) against the complete truth shape (4096 samples), both in the truth shape's
@@ -24,7 +24,7 @@ canonical normalisation (bbox centre, unit diagonal) — the figure of ``scan2ca
 the same for the Poisson surface of the object's scan points; category right; yaw error modulo the
 shape's rotational symmetry about Z (as in ``bench_yaw.py``); the test-time fit's wall time per object.
 
-Calibration of the confidence (``models.confidence``): the features of every fit of the "hint"
+Calibration of the confidence (``models.confidence``): the features of every fit of the "fit"
 variant (natural retrieval) plus, as wrong matches, the same objects fitted with a wrong category
 hint (retrieval restricted to another category's sources); label = category right. The logistic
 weights (ridge ``RIDGE``) are fitted on the rooms with even seeds and evaluated on the odd ones
@@ -59,7 +59,7 @@ from scan2cad_jrd.training.poisson import PoissonConfig, poisson_samples
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "test_time_fit.md"
-VARIANTS = ("network", "hint", "cameras")
+VARIANTS = ("network", "fit", "scene_hint", "cameras")
 N_SAMPLES = 4096
 RIDGE = 1.0  # the logistic fit's ridge: with ~80 fits and correlated features a weak one gave a
 # free-space weight of the wrong sign
@@ -111,22 +111,23 @@ def yaw_of(m: np.ndarray) -> float:
 
 def fit_objects(fitter: Fitter, objs: List[dict], wrong_hint: bool = False) -> Dict[str, tuple]:
     """variant → (results, test-time fit seconds) of ``objs`` (one room); ``wrong_hint``: only the
-    "hint" variant, each object with a wrong category hint."""
-    plain, viewed = [], []
-    scene = np.concatenate([o["scene"] for o in objs[:1]])
+    "fit" variant, each object with a wrong category hint."""
+    plain, hinted, viewed = [], [], []
+    scene = objs[0]["scene"]
     for o in objs:
         cat = None
         if wrong_hint:
             cats = [c for c in ("chair", "table", "cabinet") if c != o["category"]]
             cat = cats[(o["room"] + o["instance"]) % len(cats)]
-        hint = scene_viewpoint(scene, o["points"])
-        plain.append(FitObject.from_points(o["points"], np.eye(4), o["instance"], cat, viewpoints=hint))
+        plain.append(FitObject.from_points(o["points"], np.eye(4), o["instance"], cat))
+        hinted.append(FitObject.from_points(o["points"], np.eye(4), o["instance"], cat,
+                                            viewpoints=scene_viewpoint(scene, o["points"])))
         viewed.append(FitObject.from_points(o["points"], np.eye(4), o["instance"], cat, viewpoints=o["cameras"],
                                             point_views=o["views"]))
     posed = fitter.pose(plain)
     out = {}
-    for v in (("hint",) if wrong_hint else VARIANTS):
-        fobjs = viewed if v == "cameras" else plain
+    for v in (("fit",) if wrong_hint else VARIANTS):
+        fobjs = {"cameras": viewed, "scene_hint": hinted}.get(v, plain)
         t0 = time.perf_counter()
         res = fitter.test_time_fit(fobjs, posed) if v != "network" else posed
         out[v] = (fitter.assess(fobjs, res), time.perf_counter() - t0)
@@ -143,7 +144,7 @@ def run(args) -> Dict:
         if not objs:
             continue
         per_variant = fit_objects(base, objs)
-        wrong = fit_objects(base, objs, wrong_hint=True)["hint"][0]
+        wrong = fit_objects(base, objs, wrong_hint=True)["fit"][0]
         for i, o in enumerate(objs):
             norm = fit_normalization(o["truth"])
             truth_n = resample(norm.apply(o["truth"]), N_SAMPLES, 0, pad=False)
@@ -158,7 +159,7 @@ def run(args) -> Dict:
                           "yaw_error": sym_error(yaw_of(r.world_from_object) - np.degrees(o["yaw"]), order),
                           "seconds_per_object": secs / len(objs),
                           "features": {k: r.fit[k] for k in FEATURES}}
-                if v == "hint":
+                if v == "fit":
                     calib.append({"room": seed, "right": row[v]["category"] == o["category"],
                                   "features": row[v]["features"]})
             w = wrong[i]
@@ -234,19 +235,19 @@ def report(data: Dict, cal: Dict, args, load0: float, load1: float) -> str:
                      f"{np.mean(np.asarray(yaw) <= 15):.0%} | {secs:.2f} |")
     lines += ["", f"Poisson surface of the scan points: median {_med(pois):.3f}, mean {np.nanmean(pois):.3f} "
               f"({sum(np.isfinite(pois))} reconstructions).", ""]
-    for v in ("hint", "cameras"):
+    for v in VARIANTS[1:]:
         ratio = [r[v]["mesh"] / r["network"]["mesh"] for r in rows]
         lines.append(f"- {v}: per-object ratio to network, median {_med(ratio):.2f}; improved "
                      f"{sum(x < 0.95 for x in ratio)}, worse {sum(x > 1.05 for x in ratio)}, about equal "
                      f"{sum(0.95 <= x <= 1.05 for x in ratio)} of {len(ratio)}")
     by_cat = sorted({r["category"] for r in rows})
-    lines += ["", "Per category, median chamfer ×10⁻² (network / hint / cameras / Poisson):", ""]
+    lines += ["", "Per category, median chamfer ×10⁻² (" + " / ".join(VARIANTS) + " / Poisson):", ""]
     for c in by_cat:
         sel = [r for r in rows if r["category"] == c]
         lines.append(f"- {c} ({len(sel)}): " + " / ".join(f"{_med([r[v]['mesh'] for r in sel]):.3f}" for v in VARIANTS)
                      + f" / {_med([r['poisson'] for r in sel]):.3f}")
     lines += ["", "## Confidence calibration", "",
-              f"{len(data['calibration'])} fits: the 'hint' variant's natural fits plus the same objects fitted with a "
+              f"{len(data['calibration'])} fits: the 'fit' variant's natural fits plus the same objects fitted with a "
               "wrong category hint (retrieval restricted to another category). Label: category right. Features "
               f"{', '.join(FEATURES)}; logistic weights (ridge {RIDGE:g}) fitted on the even rooms, evaluated on the odd "
               "ones.", "",

@@ -15,7 +15,8 @@ sys.path.insert(0, str(ROOT))
 
 from scan2cad_jrd.io.atomic import write_text_atomic  # noqa: E402
 
-ORDER = ["synth_shapes", "scanner", "database", "deformation", "default_model", "paper_tables", "frontend", "yaw", "photos", "pipeline"]
+ORDER = ["synth_shapes", "scanner", "database", "deformation", "default_model", "paper_tables", "frontend", "yaw",
+         "test_time_fit", "photos", "pipeline"]
 
 HEADER = """# Benchmarks
 

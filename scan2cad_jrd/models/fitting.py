@@ -80,8 +80,8 @@ class FitObject:
     support_height : z of the surface the object stands on in the gravity frame (0: the floor;
         a per-object support height, e.g. a table top, plugs in here), or None: it stands on
         nothing known;
-    viewpoints : (V, 3) float64 the sensor positions that saw the object, scan frame, or None (the
-        free-space term then uses the viewpoint hint);
+    viewpoints : (V, 3) float64 the sensor positions that saw the object, scan frame, or None
+        (then no free-space term, unless ``TestTimeFitConfig.viewpoint_hint`` asks for a guess);
     point_views : (K,) int64 the viewpoint (row of ``viewpoints``) that saw each point, or None.
     """
 

@@ -201,17 +201,22 @@ def hint_viewpoints(center: np.ndarray, config: TestTimeFitConfig) -> np.ndarray
     return (np.asarray(center, np.float64) + d)[None]
 
 
-def scene_viewpoint(scene_points: np.ndarray, object_points: np.ndarray, height: float = 1.5) -> Optional[np.ndarray]:
+def scene_viewpoint(scene_points: np.ndarray, object_points: np.ndarray, height: float = 1.5,
+                    min_scene_ratio: float = 3.0) -> Optional[np.ndarray]:
     """(1, 3) float64 a viewpoint hint for an object of a room scan, gravity frame (Z up, metres,
     floor at 0): above the centre of the scan's bounding box at ``height`` — a room is scanned
-    from inside, so the sensor saw each object from the room's side. None when that centre lies
-    within the object's own footprint (a single-object scan: the scan tells nothing about where
-    the sensor was). scene_points (M, 3), object_points (K, 3)."""
+    from inside, so the sensor saw each object from the room's side. None unless the scan is a
+    room around the object: its footprint at least ``min_scene_ratio`` times the object's
+    (diagonals) and its centre outside the object's footprint (a single-object scan tells nothing
+    about where the sensor was, and a wrong guess pushes the fit the wrong way). scene_points
+    (M, 3), object_points (K, 3)."""
     lo, hi = np.min(scene_points, 0), np.max(scene_points, 0)
     c = (lo + hi) / 2
     olo, ohi = np.min(object_points, 0), np.max(object_points, 0)
-    radius = 0.5 * float(np.linalg.norm(ohi[:2] - olo[:2]))
-    if float(np.linalg.norm(c[:2] - (olo[:2] + ohi[:2]) / 2)) <= radius:
+    size = float(np.linalg.norm(ohi[:2] - olo[:2]))
+    if float(np.linalg.norm(hi[:2] - lo[:2])) < min_scene_ratio * size:
+        return None
+    if float(np.linalg.norm(c[:2] - (olo[:2] + ohi[:2]) / 2)) <= 0.5 * size:
         return None
     return np.array([[c[0], c[1], float(height)]])
 

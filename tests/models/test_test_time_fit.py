@@ -184,8 +184,11 @@ def test_scene_viewpoint_hint():
     room = np.array([[-2.0, -2.0, 0.0], [2.0, 2.0, 1.0]])
     obj = np.array([[1.5, 1.5, 0.0], [1.9, 1.9, 0.8]])
     np.testing.assert_allclose(scene_viewpoint(room, obj, 1.5), [[0.0, 0.0, 1.5]])
-    # the scan's centre inside the object's footprint (a single-object scan): no hint
+    # a single-object scan (the scan hardly larger than the object, or its centre inside the
+    # object's footprint): no hint
     assert scene_viewpoint(obj, obj) is None
+    assert scene_viewpoint(np.array([[1.4, 1.4, 0.0], [2.2, 2.2, 1.0]]), obj) is None
+    assert scene_viewpoint(np.array([[-2.0, -2.0, 0.0], [4.0, 4.0, 1.0]]), np.array([[0.5, 0.5, 0], [1.5, 1.5, 1]])) is None
 
 
 def test_config_rejects_bad_values():

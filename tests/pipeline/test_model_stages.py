@@ -64,7 +64,8 @@ def batch(tiny, tmp_path_factory):
         np.save(folder / "chair.npy", _place(samples, 1.7, deg, [2.0, -1.0, 0.3]))
         if hint:
             (folder / "objects.json").write_text(json.dumps({"objects": [{"file": "chair.npy", "category": hint}]}))
-    pipe = write_pipeline(tmp / "model.toml", STAGES, {"refine": {"enabled": True}}, accepts=("objects",))
+    pipe = write_pipeline(tmp / "model.toml", STAGES, {"refine": {"enabled": True, "fit_candidates": False}},
+                          accepts=("objects",))
     ex = SerialExecutor()
     res = run_batch([inputs], tmp / "out", pipeline=pipe, executor=ex,
                     options=RunOptions(progress=False, resources=files.resources()))
@@ -144,7 +145,8 @@ def test_refine_improves_the_fit_and_can_be_switched_off(tiny, batch):
         np.testing.assert_array_equal(ref.result.world_from_object, pose.result.world_from_object)
     (ref,) = _results(tmp / "out", "hinted_objects", "06_refine")
     assert ref.result.fit["chamfer_scan_to_deformed"] < 0.9 * ref.result.fit["chamfer_scan_to_deformed_network"]
-    off = write_pipeline(tmp / "off.toml", STAGES, {"refine": {"enabled": False, "assess": False}}, accepts=("objects",))
+    off = write_pipeline(tmp / "off.toml", STAGES, {"refine": {"enabled": False, "assess": False, "fit_candidates": False}},
+                         accepts=("objects",))
     res = run_batch([tmp / "inputs" / "turned_objects"], tmp / "out_off", pipeline=off,
                     options=RunOptions(progress=False, resources=files.resources()))
     assert res.ok
@@ -152,8 +154,8 @@ def test_refine_improves_the_fit_and_can_be_switched_off(tiny, batch):
     (ref,) = _results(tmp / "out_off", "turned_objects", "06_refine")
     assert ref.result.to_json() == pose.result.to_json()
     assert next(s.summary for s in res.statuses[0].stages if s.name == "refine")["enabled"] is False
-    # the default (DO off, assessment on) keeps the network's fit and only adds its confidence
-    assess_only = write_pipeline(tmp / "assess.toml", STAGES, {}, accepts=("objects",))
+    # DO and the test-time fit off, the assessment on: the network's fit with its confidence
+    assess_only = write_pipeline(tmp / "assess.toml", STAGES, {"refine": {"fit_candidates": False}}, accepts=("objects",))
     res = run_batch([tmp / "inputs" / "turned_objects"], tmp / "out_assess", pipeline=assess_only,
                     options=RunOptions(progress=False, resources=files.resources()))
     assert res.ok
@@ -164,6 +166,14 @@ def test_refine_improves_the_fit_and_can_be_switched_off(tiny, batch):
     np.testing.assert_array_equal(ref.result.world_from_object, pose.result.world_from_object)
     assert ref.result.match in ("ok", "no good match") and 0.0 <= ref.result.confidence <= 1.0
     assert {"coverage@0.02", "coverage@0.05", "violating_share", "size_d2", "log_chamfer"} <= set(ref.result.fit)
+    # the default refine stage runs the test-time fit of the candidates
+    default = write_pipeline(tmp / "default.toml", STAGES, {}, accepts=("objects",))
+    res = run_batch([tmp / "inputs" / "turned_objects"], tmp / "out_default", pipeline=default,
+                    options=RunOptions(progress=False, resources=files.resources()))
+    assert res.ok
+    (ref,) = _results(tmp / "out_default", "turned_objects", "06_refine")
+    assert ref.result.candidates and ref.result.candidates[0].source_id == ref.result.source_id
+    assert "test_time_score" in ref.result.fit and ref.result.match in ("ok", "no good match")
 
 
 def test_model_and_database_load_once_per_worker(batch):
@@ -283,7 +293,7 @@ def test_fitter_gives_what_the_stages_give_on_a_partial_scan(tiny, tmp_path):
         np.save(folder / f"{cat}.npy", pts)
         raw[folder.name] = pts
     settings = {"retrieve_deform": {"k": 3}, "pose": {"k": 3, "n_hypotheses": 8},
-                "refine": {"enabled": True, "steps": 30, "n_points": 512, "seed": 3}}
+                "refine": {"enabled": True, "steps": 30, "n_points": 512, "seed": 3, "fit_candidates": False}}
     pipe = write_pipeline(tmp_path / "p.toml", STAGES, settings, accepts=("objects",))
     res = run_batch([inputs], tmp_path / "out", pipeline=pipe, executor=SerialExecutor(),
                     options=RunOptions(progress=False, resources=files.resources()))

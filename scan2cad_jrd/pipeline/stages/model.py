@@ -6,12 +6,12 @@
 * ``pose`` — :meth:`~scan2cad_jrd.models.fitting.Fitter.pose`: yaw hypotheses scored by the fit of
   the retrieved and deformed source; the object is retrieved and deformed again in the best one.
 * ``refine`` — the last model step: the test-time fit
-  (:meth:`~scan2cad_jrd.models.fitting.Fitter.test_time_fit`, on by default; ``test_time_fit``
-  table: its settings), the optional direct optimisation (:meth:`~scan2cad_jrd.models.fitting.Fitter.refine`,
+  (:meth:`~scan2cad_jrd.models.fitting.Fitter.test_time_fit`, ``fit_candidates``, on by default;
+  a ``test_time_fit`` table holds its settings), the optional direct optimisation (:meth:`~scan2cad_jrd.models.fitting.Fitter.refine`,
   ``one_sided=True``, ``enabled``) and the confidence of every result
   (:meth:`~scan2cad_jrd.models.fitting.Fitter.assess`, ``assess``, on by default: poor fits become
   "no good match" with category "unknown"). The objects carry the support stage's gravity frame
-  (floor at 0) and, for room scans, a viewpoint hint above the room's centre.
+  (floor at 0) and, with ``viewpoint_hint``, a viewpoint above a room scan's centre.
 
 Each reads the latest ``objects`` / ``results`` artifact, calls the library and writes
 ``results.json`` (:func:`~scan2cad_jrd.pipeline.artifacts.write_results`), read by export and
@@ -190,10 +190,10 @@ class RefineConfig:
     """The last model stage: the optional test-time fit, the optional direct optimisation, and the
     fit confidence.
 
-    test_time_fit : the test-time fit of the top candidates against the scan (pose, part boxes,
-    free space, support; :class:`~scan2cad_jrd.models.test_time_fit.TestTimeFitConfig`), on by
-    default: on generated rooms it lowered the median chamfer to the complete truth and the yaw
-    error (``benchmarks/results/test_time_fit.md``);
+    fit_candidates : run the test-time fit of the top candidates against the scan (pose, part
+    boxes, free space, support), on by default: on generated rooms it lowered the median chamfer
+    to the complete truth and the yaw error (``benchmarks/results/test_time_fit.md``);
+    test_time_fit : its settings (:class:`~scan2cad_jrd.models.test_time_fit.TestTimeFitConfig`);
     enabled : run the direct optimisation (false, the default: pass the results through). One-sided
     DO pulls the boxes onto the seen points only; against the complete truth of generated scans it
     was mixed — it improved 8 of 21 objects with an early checkpoint of the bundled model's training
@@ -203,11 +203,15 @@ class RefineConfig:
     :class:`~scan2cad_jrd.geometry.direct_optimization.DOConfig` (one-sided chamfer);
     assess : give every result its calibrated confidence and mark poor fits "no good match"
     (category "unknown"; :mod:`scan2cad_jrd.models.confidence`); confidence : that model;
-    viewpoint_height : the height (metres above the floor) of the viewpoint hint of room scans
-    (:func:`~scan2cad_jrd.models.test_time_fit.scene_viewpoint`);
+    viewpoint_hint : give objects of room scans a viewpoint above the room's centre for the
+    free-space term (:func:`~scan2cad_jrd.models.test_time_fit.scene_viewpoint`) at
+    ``viewpoint_height`` metres above the floor; off by default: on generated rooms that guess
+    made the fits worse than no free-space term (with the true cameras it helped), and a scan
+    file does not carry its cameras;
     n_points, seed : the object points fitted (seeded resample)."""
 
-    test_time_fit: Optional[TestTimeFitConfig] = field(default_factory=TestTimeFitConfig)
+    fit_candidates: bool = True
+    test_time_fit: TestTimeFitConfig = field(default_factory=TestTimeFitConfig)
     enabled: bool = False
     steps: int = 100
     lr: float = 5e-3
@@ -217,6 +221,7 @@ class RefineConfig:
     patience: int = 20
     assess: bool = True
     confidence: ConfidenceConfig = field(default_factory=ConfidenceConfig)
+    viewpoint_hint: bool = False
     viewpoint_height: float = 1.5
     n_points: int = 1024
     seed: int = 0
@@ -229,24 +234,26 @@ class RefineConfig:
                         tolerance=self.tolerance, patience=self.patience, one_sided=True)
 
     def fitting_config(self) -> FittingConfig:
-        return FittingConfig(k=self.test_time_fit.k if self.test_time_fit else 5, n_points=self.n_points,
-                             seed=self.seed, yaw=None, refine=self.do_config() if self.enabled else None,
-                             test_time_fit=self.test_time_fit, confidence=self.confidence if self.assess else None)
+        return FittingConfig(k=self.test_time_fit.k, n_points=self.n_points, seed=self.seed, yaw=None,
+                             refine=self.do_config() if self.enabled else None,
+                             test_time_fit=self.test_time_fit if self.fit_candidates else None,
+                             confidence=self.confidence if self.assess else None)
 
     @property
     def active(self) -> bool:
-        return self.enabled or self.test_time_fit is not None or self.assess
+        return self.enabled or self.fit_candidates or self.assess
 
 
-def _fit_objects(inputs: StageInputs, entries: Sequence[ResultEntry], height: float) -> List[FitObject]:
+def _fit_objects(inputs: StageInputs, entries: Sequence[ResultEntry], height: Optional[float]) -> List[FitObject]:
     """The objects of ``entries`` with what the front-end knows: the gravity frame (floor at 0;
-    without a support stage the metric input frame, Z up, and no known support) and, for a room
-    scan, the viewpoint hint above the room's centre (the latest cloud's bounding box)."""
+    without a support stage the metric input frame, Z up, and no known support) and, when
+    ``height`` is given and the scan is a room, the viewpoint hint ``height`` above the room's
+    centre (the latest cloud's bounding box)."""
     frame = latest_frame(inputs)
     gravity, support = (frame.gravity_from_input, 0.0) if frame.gravity_from_input is not None \
         else (frame.metric_from_input, None)
     scene = None
-    if any("cloud" in r.outputs for r in inputs.upstream.values()):
+    if height is not None and any("cloud" in r.outputs for r in inputs.upstream.values()):
         scene = apply_transform(gravity, read_cloud(inputs.latest("cloud")[1]).points)
     out = []
     for e in entries:
@@ -275,12 +282,12 @@ class RefineStage(_ModelResources, Stage):
             out = write_results(workspace.dir / RESULTS_FILE, entries)
             return StageResult(outputs={"results": out}, summary=_summary(entries, enabled=False, results_from=from_stage))
         fitter = self._fitter(inputs, config.fitting_config())
-        objects = _fit_objects(inputs, entries, config.viewpoint_height)
+        objects = _fit_objects(inputs, entries, config.viewpoint_height if config.viewpoint_hint else None)
         results = [e.result for e in entries]
-        extra: Dict[str, object] = {"enabled": config.enabled, "test_time_fit": config.test_time_fit is not None,
+        extra: Dict[str, object] = {"enabled": config.enabled, "test_time_fit": config.fit_candidates,
                                     "results_from": from_stage}
         try:
-            if config.test_time_fit is not None:
+            if config.fit_candidates:
                 results = fitter.test_time_fit(objects, results)
                 extra["test_time_steps"] = [int(r.fit["test_time_steps"]) for r in results]
             if config.enabled:
