@@ -332,37 +332,35 @@ MAX_MAP_POINTS = 20000
 def object_scene(objects: Sequence[FitObject], frames: Sequence[np.ndarray], n_points: int, seed: int,
                  config: TestTimeFitConfig) -> ObjectScene:
     """The :class:`ObjectScene` of ``objects`` in the canonical frames ``frames`` ((4, 4) each,
-    object → scan frame, gravity-aligned similarities)."""
-    canon, views, labels, support, metres, hinted = [], [], [], [], [], []
+    object → scan frame, gravity-aligned similarities). The depth maps use at most
+    ``MAX_MAP_POINTS`` points per object (a seeded subset)."""
+    canon, map_points, views, labels, support, metres, hinted = [], [], [], [], [], [], []
     for o, w in zip(objects, frames):
         pts = o.canonical_points(w)
         canon.append(pts)
-        inv = np.linalg.inv(w)
         keep = np.arange(len(pts))
         if len(pts) > MAX_MAP_POINTS:
-            keep = np.sort(np.random.default_rng([seed, int(o.instance) & 0x7FFFFFFF]).choice(len(pts), MAX_MAP_POINTS,
-                                                                                                replace=False))
+            rng = np.random.default_rng([seed, int(o.instance) & 0x7FFFFFFF])
+            keep = np.sort(rng.choice(len(pts), MAX_MAP_POINTS, replace=False))
+        map_points.append(pts[keep])
         if o.viewpoints is not None:
-            views.append(apply_transform(inv, o.viewpoints))
-            labels.append(None if o.point_views is None else o.point_views)
-            hinted.append(False)
+            views.append(apply_transform(np.linalg.inv(w), o.viewpoints))
+            labels.append(None if o.point_views is None else o.point_views[keep])
         else:
             views.append(hint_viewpoints((pts.min(0) + pts.max(0)) / 2, config))
             labels.append(None)
-            hinted.append(len(views[-1]) > 0)
-        canon[-1] = (pts, keep)
+        hinted.append(o.viewpoints is None and len(views[-1]) > 0)
         z, m = np.nan, np.nan
         if o.gravity_from_world is not None:
-            g = o.gravity_from_world @ w
+            g = o.gravity_from_world @ w  # object → gravity frame: Z up, metres
             m = float(np.cbrt(abs(np.linalg.det(g[:3, :3]))))
-            aligned = np.allclose(g[2, :2], 0.0, atol=1e-6 * max(m, 1e-12))
+            aligned = np.allclose(g[2, :2], 0.0, atol=1e-4 * max(m, 1e-12))
             if aligned and o.support_height is not None and g[2, 2] > 0:
                 z = (float(o.support_height) - g[2, 3]) / g[2, 2]
         support.append(z)
         metres.append(m)
-    maps = build_depth_maps([p[k] for p, k in canon], views,
-                            [None if lab is None else lab[k] for lab, (_, k) in zip(labels, canon)], config.free_space)
-    targets = object_targets([p for p, _ in canon], [o.instance for o in objects], n_points, seed)
+    maps = build_depth_maps(map_points, views, labels, config.free_space)
+    targets = object_targets(canon, [o.instance for o in objects], n_points, seed)
     return ObjectScene(targets, maps, np.array(support, np.float32), np.array(metres, np.float64), np.array(hinted))
 
 
