@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import slow_reference as ref
-from db_shapes import box_chair_parts, box_part
+from scan2cad_jrd.testing.shapes import box_chair_parts, box_part
 
 from scan2cad_jrd.database import proximity
 from scan2cad_jrd.database.components import component_boxes, weld

@@ -26,6 +26,7 @@ from scan2cad_jrd.models.deformation import DeformationConfig, n_parts_of
 from scan2cad_jrd.models.fitting import FitObject, Fitter, FittingConfig, object_targets
 from scan2cad_jrd.models.joint_model import JointModel, RetrievalConfig, read_database_record, save_joint_model
 from scan2cad_jrd.models.loading import load_model
+from scan2cad_jrd.models.test_time_fit import TestTimeFitConfig
 from scan2cad_jrd.pipeline.executors import SerialExecutor
 from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
 from scan2cad_jrd.synth.scanner import ScannerConfig
@@ -89,7 +90,11 @@ def test_fit_figures_match_a_kdtree_recomputation(small, scans):
         assert np.linalg.norm(np.ptp(canon, axis=0)) == pytest.approx(1.0, rel=1e-9)
         np.testing.assert_allclose(res.world_from_object[2, :3] / np.linalg.norm(res.world_from_object[2, :3]),
                                    [0, 0, 1], atol=1e-9)
-        assert res.source_id in db.ids and res.category == db.get(res.source_id).category
+        # the assessment marks poor fits (this untrained model makes many) "no good match", category "unknown"
+        assert res.match in ("ok", "no good match") and 0.0 <= res.confidence <= 1.0
+        shown = res.category if res.match == "ok" else res.source_category
+        assert res.source_id in db.ids and shown == db.get(res.source_id).category
+        assert (res.category == "unknown") == (res.match == "no good match")
         assert len(res.runners_up) == 2 and res.source_id not in res.runners_up
         samples = _deform_ref(db.geometry(res.source_id), res.part_parameters)
         target = object_targets([canon], [obj.instance], cfg.n_points, cfg.seed)[0]
@@ -124,7 +129,8 @@ def test_a_batch_fits_each_object_as_it_fits_alone(small, scans):
 
 
 def test_steps_chain_into_fit_many(small, scans):
-    """fit_many == pose (yaw search) then refine; without yaw it is retrieve_deform in the given frame."""
+    """fit_many == pose (yaw search), refine, then the assessment; without yaw it is retrieve_deform
+    in the given frame (then the assessment)."""
     path, db = small
     loaded = load_model(path)
     do = DOConfig(steps=15, one_sided=True)
@@ -132,13 +138,13 @@ def test_steps_chain_into_fit_many(small, scans):
     full = Fitter(loaded, db, FittingConfig(n_points=128, refine=do))
     posed = full.pose([obj])
     refined = full.refine([obj], posed)
-    assert [r.to_json() for r in full.fit_many([obj])] == [r.to_json() for r in refined]
+    assert [r.to_json() for r in full.fit_many([obj])] == [r.to_json() for r in full.assess([obj], refined)]
     f = refined[0].fit
     assert f["chamfer_scan_to_deformed"] <= f["chamfer_scan_to_deformed_network"] + 1e-12
     assert f["chamfer_scan_to_deformed_network"] == pytest.approx(posed[0].fit["chamfer_scan_to_deformed"], rel=1e-4)
     no_yaw = Fitter(loaded, db, FittingConfig(n_points=128, yaw=None))
     (r,) = no_yaw.fit_many([obj])
-    assert r.to_json() == no_yaw.retrieve_deform([obj])[0].to_json()
+    assert r.to_json() == no_yaw.assess([obj], no_yaw.retrieve_deform([obj]))[0].to_json()
     np.testing.assert_array_equal(r.world_from_object, obj.world_from_object)
     assert "yaw_deg" not in r.fit
 
@@ -292,3 +298,37 @@ def test_run_with_a_lost_recorded_database_fails_naming_the_model(small, scans, 
     err = res.statuses[0].error
     assert err["stage"] == "retrieve_deform" and err["type"] == "InputError"
     assert model.name in err["message"] and "--db" in err["message"] and "db.h5" in err["message"]
+
+
+def test_test_time_fit_batched_equals_alone_and_records_its_candidates(small, scans):
+    """The Fitter's test-time fit: a batch of objects fits each as it fits alone; each result keeps
+    its candidates best first (runners-up in the same order); its figure is the KD-tree one-sided
+    chamfer of the returned boxes in the returned frame; the frame stays a gravity-aligned similarity."""
+    path, db = small
+    cfg = FittingConfig(k=3, n_points=256, test_time_fit=TestTimeFitConfig(k=3, steps=12, n_fit_points=128))
+    fitter = Fitter(load_model(path), db, cfg)
+    objs = [FitObject.from_points(p, np.eye(4), instance=i) for i, p in enumerate(scans)]
+    posed = fitter.pose(objs)
+    both = fitter.test_time_fit(objs, posed)
+    alone = [fitter.test_time_fit([o], [p])[0] for o, p in zip(objs, posed)]
+    for obj, a, b in zip(objs, both, alone):
+        assert a.source_id == b.source_id and a.runners_up == b.runners_up
+        np.testing.assert_allclose(a.part_parameters, b.part_parameters, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(a.world_from_object, b.world_from_object, atol=1e-9)
+        scores = [c.score for c in a.candidates]
+        assert len(a.candidates) == 3 and scores == sorted(scores)
+        assert a.candidates[0].source_id == a.source_id and a.runners_up == [c.source_id for c in a.candidates[1:]]
+        assert a.fit["test_time_score"] == pytest.approx(scores[0])
+        m = a.world_from_object
+        np.testing.assert_allclose(m[2, :3] / np.linalg.norm(m[2, :3]), [0, 0, 1], atol=1e-9)
+        np.testing.assert_allclose(m[:3, :3].T @ m[:3, :3], np.eye(3) * np.linalg.norm(m[:3, 0]) ** 2, atol=1e-9)
+        canon = obj.canonical_points(a.world_from_object)
+        target = object_targets([canon], [obj.instance], cfg.n_points, cfg.seed)[0]
+        samples = _deform_ref(db.geometry(a.source_id), a.part_parameters)
+        assert a.fit["chamfer_scan_to_deformed"] == pytest.approx(_one_sided_reference(target, samples), rel=1e-3,
+                                                                  abs=1e-8)
+    # fit_many chains pose, the test-time fit and the assessment
+    chained = fitter.fit_many(objs)
+    assert [r.to_json() for r in chained] == [r.to_json() for r in fitter.assess(objs, both)]
+    with pytest.raises(InputError, match="test_time_fit"):
+        Fitter(fitter.model, db, FittingConfig(k=3)).test_time_fit(objs, posed)
