@@ -32,15 +32,15 @@ FEATURES = ("coverage@0.02", "coverage@0.05", "violating_share", "size_d2", "log
 @dataclass(frozen=True)
 class ConfidenceConfig:
     """weights : logistic weights of ``[1, *FEATURES]`` (calibrated on generated rooms by
-    ``benchmarks/bench_test_time_fit.py``, ridge 1.0: 78 fits, 31 right; held out, "ok" was right
-    for 85 % and 92 % of the wrong matches were flagged; the free-space share got a weight of ~0,
-    its information being in the coverage and chamfer already); ok_threshold : confidence below this is "no good match";
+    ``benchmarks/bench_test_time_fit.py``, ridge 1.0, on the pipeline's default fits — no cameras,
+    so the free-space share is 0 there and its weight too: 78 fits, 31 right; held out, "ok" was
+    right for 77 % and 88 % of the wrong matches were flagged "no good match"); ok_threshold : confidence below this is "no good match";
     size_min_log_std : floor of a category's log-size spread (a category of near-identical sources
     would otherwise call every real object implausible); implausible_size_d2 : ``size_d2`` above
     this is implausible for a category; coverage_thresholds : the coverage distances (fractions
     of the object's diagonal), matching the first two features."""
 
-    weights: Tuple[float, ...] = (-8.14, 1.06, 0.46, -0.0, -0.38, -2.27)
+    weights: Tuple[float, ...] = (-9.1, 1.18, 0.394, 0.0, -0.399, -2.49)
     ok_threshold: float = 0.5
     size_min_log_std: float = 0.15
     implausible_size_d2: float = 9.0

@@ -6,7 +6,7 @@ Figures are chamfer distances ×10⁻² in each truth shape's canonical normalis
 unit diagonal), 4096 samples a side (:func:`scan2cad_jrd.demo.evaluate_item`). The reference is
 the Poisson surface of the object's own scan points (what a user gets without CAD).
 
-Bounds: measured, then set with margin. Measured on this set (refine off, the default); "set" is
+Bounds: measured, then set with margin. Measured on this set (DO refinement off, the default); "set" is
 over the six found objects (three single, three in the room), compared by the median, which one
 misretrieved object cannot swing:
 
@@ -17,9 +17,11 @@ tiny stand-in (9 sources)   2.59 / 0.24 / 0.58   0.67       0.53 / 0.39
 cpu_small, joint step 150   2.50 / 0.12 / 0.31   0.13       0.14 / 0.39
 cpu_small, joint step 750   2.51 / 0.10 / 0.88   0.25       0.31 / 0.39
 bundled (cpu_small, 1200)   2.47 / 0.09 / 0.14   0.16       0.15 / 0.39
+bundled + test-time fit     1.94 / 0.05 / 0.10   0.15       0.10 / 0.39
 ==========================  ===================  =========  ==========================
 
-(the step 150 and 750 rows are interim checkpoints of the bundled model's training). The chair is
+(the step 150 and 750 rows are interim checkpoints of the bundled model's training; the last row
+is the refine stage's default since the test-time fit, which lowered every one of the six). The chair is
 retrieved as a cabinet or table by every model: its thin partial scan fits bulky sources well
 one-sidedly. The tiny model is much weaker, so it gets the looser bounds ``TINY``; ``BUNDLED``
 applies to the bundled model (or a candidate named by $SCAN2CAD_E2E_MODEL).

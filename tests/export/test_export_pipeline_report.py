@@ -138,3 +138,12 @@ def test_points_and_meshes_share_the_camera_and_are_upright():
     blue = (deformed[..., 2] > deformed[..., 0] + 40)  # part 1 (cap) colour
     assert orange.sum() > 100 and blue.sum() > 20
     assert np.nonzero(blue)[0].mean() < np.nonzero(orange)[0].mean()  # the cap is above the box
+
+
+def test_unassessed_objects_are_unchecked_and_the_scan_has_no_warning(batch):
+    out, _, _ = batch
+    doc = json.loads((out / "room_a" / "result.json").read_text())
+    (obj,) = doc["objects"]
+    assert obj["match"] == "unchecked" and obj["confidence"] is None and obj["candidates"] == []
+    assert doc["warnings"] == []  # no size figures: nothing to warn about
+    assert "no good match" not in (out / "index.html").read_text()
