@@ -332,3 +332,17 @@ def test_test_time_fit_batched_equals_alone_and_records_its_candidates(small, sc
     assert [r.to_json() for r in chained] == [r.to_json() for r in fitter.assess(objs, both)]
     with pytest.raises(InputError, match="test_time_fit"):
         Fitter(fitter.model, db, FittingConfig(k=3)).test_time_fit(objs, posed)
+
+
+def test_prepared_sources_know_their_sizes_in_metres(small):
+    """The size statistics' input: each source's extents in its ingest units (canonical extent times
+    the normalisation scale its meta records), read by ``SourceDatabase.metas`` without the arrays."""
+    path, db = small
+    prep = load_model(path).prepared(db)
+    metas = db.metas(prep.positions)
+    for i, pos in enumerate(prep.positions):
+        src = db.get(pos)
+        assert metas[i] == src.meta
+        v = np.concatenate([p.vertices for p in src.parts])
+        np.testing.assert_allclose(prep.extents[i], np.ptp(v, axis=0) * src.meta["normalization"]["scale"], rtol=0.05)
+    assert np.all(prep.extents > 0.2) and np.all(prep.extents < 3.0)  # furniture in metres
