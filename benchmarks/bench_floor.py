@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -46,7 +45,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from bench_frontend import _machine, _png, splat
+from bench_frontend import _png, splat
+from provenance import header
 from scan2cad_jrd.frontend import DenoiseConfig, SupportConfig, denoise, find_support
 from scan2cad_jrd.geometry.planes import fit_plane
 from scan2cad_jrd.frontend.support import support_mask
@@ -60,7 +60,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "floor.md"
 IMAGES = ROOT / "docs" / "images"
 DENOISE = DenoiseConfig(voxel_size=0.01)
-CONFIGS = {"before": {"robust_floor": False, "keep_columns": False}, "after": {}}
+CONFIGS = {"before": {"robust_floor": False, "keep_columns": False}, "after": {"keep_columns": True}}
 
 # Hand-picked pixel rectangles (row0, row1, col0, col1) of the organised PCL clouds.
 PCL_SUPPORT = {
@@ -311,11 +311,12 @@ def bench_generated(n_rooms: int) -> dict:
 
 
 def report(args, scannet, sun, pcl, gen, wall: float) -> str:
-    L = ["# Floor benchmark: tilt and object points lost to floor removal, before / after", "",
-         f"Machine: {_machine()}", "",
-         f"Command: `{' '.join(['bench_floor.py'] + sys.argv[1:])}` ({wall:.0f} s in all)", "",
-         "Before: the flat RANSAC floor with its noise band (`SupportConfig(robust_floor=False, keep_columns=False)`, "
-         "which reproduces the previous code exactly). After: the defaults (`frontend/floor.py`: per-cell floor "
+    L = header("Floor benchmark: tilt and object points lost to floor removal, before / after", script=__file__,
+               preset="before: `SupportConfig(robust_floor=False, keep_columns=False)`; after: the robust floor with the "
+                      "column rule, `SupportConfig(keep_columns=True)` (the default keeps columns off)",
+               libraries=("open3d", "numpy"), notes=[f"wall time: {wall:.0f} s in all"])
+    L += ["Before: the flat RANSAC floor with its noise band (`SupportConfig(robust_floor=False, keep_columns=False)`, "
+         "which reproduces the previous code exactly). After: the robust floor with the column rule (`frontend/floor.py`: per-cell floor "
          "levels, robust plane, warped height map, thickness-adaptive band, columns). Every scan denoised with "
          "`DenoiseConfig(voxel_size=0.01)`; PCL scans with a 2 cm threshold as in the front-end benchmark. "
          "\"Lost to floor removal\" counts object points the floor removal drops; points the wall removal drops "

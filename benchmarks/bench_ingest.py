@@ -26,7 +26,6 @@ import argparse
 import io
 import json
 import os
-import platform
 import subprocess
 import sys
 import tarfile
@@ -42,6 +41,7 @@ sys.path.insert(0, str(ROOT))
 from scan2cad_jrd.io.atomic import write_text_atomic  # noqa: E402
 from scan2cad_jrd.paths import shared_root  # noqa: E402
 from scan2cad_jrd.synth.fragmented import fragmented_chair  # noqa: E402
+from provenance import machine  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "ingest.md"
 WORKER = ROOT / "benchmarks" / "ingest_worker.py"
@@ -55,11 +55,8 @@ def _load() -> str:
         return "n/a"
 
 
-def _machine(load_start: str) -> str:
-    cpu = platform.processor() or platform.machine()
-    return (f"{platform.system()} {platform.release()}, {cpu}, {os.cpu_count()} CPUs visible, "
-            f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, Python {platform.python_version()}, "
-            f"load average {load_start} at the start and {_load()} at the end (shared machine)")
+def _host_line(load_start: str) -> str:
+    return f"{machine(('numpy', 'trimesh', 'open3d'))}; load average {load_start} at the start and {_load()} at the end"
 
 
 def export_revision(rev: str, dest: Path) -> str:
@@ -175,7 +172,7 @@ def main(argv=None) -> int:
     lines = [
         "# Ingest benchmark (meshes with many connected components)",
         "",
-        f"- machine: {_machine(load_start)}",
+        f"- machine: {_host_line(load_start)}",
         f"- command: `{cmd}`",
         f"- before: `{before_desc}` (every part measured against every probe: one ray-casting scene per part "
         "queried by all probes, dense merge); after: this checkout (one probe index, each part measured only "

@@ -40,7 +40,6 @@ import argparse
 import json
 import multiprocessing as mp
 import os
-import platform
 import shutil
 import signal
 import subprocess
@@ -61,6 +60,7 @@ from scan2cad_jrd.errors import InputError  # noqa: E402
 from scan2cad_jrd.io.atomic import write_bytes_atomic, write_text_atomic  # noqa: E402
 from scan2cad_jrd.io.points import write_points  # noqa: E402
 from scan2cad_jrd.pipeline.runner import run_lock  # noqa: E402
+from provenance import machine  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "reliability.md"
 CASE_TIMEOUT = 240.0
@@ -68,9 +68,6 @@ LOCK_HOLD = 0.002
 KILLS_PER_CHAIN = 10
 
 
-def _machine() -> str:
-    return (f"{platform.system()} {platform.release()}, {platform.machine()}, {os.cpu_count()} CPUs visible, "
-            f"Python {platform.python_version()}, numpy {np.__version__}")
 
 
 def _load() -> float:
@@ -394,7 +391,7 @@ def _goal(ok: bool) -> str:
 
 def report(args, corpus, locks, kill, bigs, wall: float, load0: float) -> str:
     L = ["# Reliability benchmark", "",
-         f"Machine: {_machine()}; load average {load0:.1f} at the start, {_load():.1f} at the end (2 cores shared "
+         f"Machine: {machine(('numpy',))}; load average {load0:.1f} at the start, {_load():.1f} at the end (2 cores shared "
          "with other work: times move with the load).", "",
          f"Code: `{_git(ROOT)}`", "",
          f"Command: `{' '.join(['bench_reliability.py'] + sys.argv[1:])}` ({wall / 60:.0f} min in all)", "",

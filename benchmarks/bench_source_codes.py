@@ -32,7 +32,8 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
-from bench_paper_tables import Preset, _machine, base_recipe, bootstrap_ratio
+from bench_paper_tables import Preset, base_recipe, bootstrap_ratio
+from provenance import machine as provenance_machine
 
 from scan2cad_jrd.database.build import build_database
 from scan2cad_jrd.database.store import SourceDatabase
@@ -43,12 +44,8 @@ from scan2cad_jrd.models.joint_model import load_joint_model
 from scan2cad_jrd.models.serving import check_model_serves_database
 from scan2cad_jrd.paths import cache_root, shared_root
 from scan2cad_jrd.training.adapt import AdaptConfig, adapt_model
-from scan2cad_jrd.training.evaluate import (
-    EvalConfig,
-    TrackReport,
-    evaluate_joint_model,
-    make_test_tracks,
-)
+from scan2cad_jrd.training.evaluate import EvalConfig, TrackReport
+from scan2cad_jrd.training.model_eval import evaluate_joint_model, make_test_tracks
 from scan2cad_jrd.training.held_out import held_out_split
 from scan2cad_jrd.training.joint import JointConfig
 from scan2cad_jrd.training.recipe import RecipeConfig, run_recipe
@@ -274,7 +271,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         log.warning("no IKEA models at %s: the zero-shot study is skipped", ikea_dir)
     seconds = time.perf_counter() - t0
     command = " ".join([".venv/bin/python"] + [shlex.quote(a) for a in sys.argv])
-    machine = _machine()
+    machine = provenance_machine(("torch", "numpy"))
     saved = {"procedural": proc, "ikea": ikea, "seconds": seconds, "command": command, "machine": machine,
              "budget": asdict(budget), "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}}
     (work / "bench_source_codes.json").write_text(json.dumps(saved, default=str))

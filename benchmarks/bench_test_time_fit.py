@@ -55,7 +55,7 @@ from scan2cad_jrd.models.fitting import FitObject, Fitter, FittingConfig
 from scan2cad_jrd.models.test_time_fit import TestTimeFitConfig, scene_viewpoint
 from scan2cad_jrd.synth import scenes as scn
 from scan2cad_jrd.synth.scanner import ScannerConfig
-from scan2cad_jrd.training.poisson import PoissonConfig, poisson_samples
+from scan2cad_jrd.geometry.poisson import PoissonConfig, poisson_samples
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "test_time_fit.md"

@@ -18,7 +18,9 @@ from scan2cad_jrd.frontend.support import SupportConfig, find_support, support_m
 from scan2cad_jrd.synth.floor_rooms import OBJECT_NAMES, FloorRoomConfig, floor_room
 
 BEFORE = SupportConfig(up_hint="+z", robust_floor=False, keep_columns=False)
-AFTER = SupportConfig(up_hint="+z")
+# the robust floor with the column rule (off by default, see SupportConfig.keep_columns)
+AFTER = SupportConfig(up_hint="+z", keep_columns=True)
+DEFAULT = SupportConfig(up_hint="+z")
 
 
 def _deg(a, b):
@@ -175,3 +177,12 @@ def test_heights_above_the_warped_floor_are_right(room):
     pg = world @ g[:3, :3].T + g[:3, 3]
     err = pg[:, 2] - res.floor_surface.level_at(pg[:, :2])
     assert np.median(np.abs(err)) < 0.004 and np.percentile(np.abs(err), 95) < 0.01
+
+
+def test_default_robust_floor_without_columns_still_beats_the_old_floor(room):
+    """The default (robust floor, no column rule) loses far fewer object points than the old flat
+    floor, though more than with the column rule."""
+    _, lost_default, _, _ = _lost(room, DEFAULT)
+    _, lost_before, _, _ = _lost(room, BEFORE)
+    _, lost_columns, _, _ = _lost(room, AFTER)
+    assert lost_columns <= lost_default < 0.5 * lost_before, (lost_columns, lost_default, lost_before)

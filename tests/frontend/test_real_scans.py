@@ -62,7 +62,7 @@ def test_scannet_room_floor_keeps_the_objects(shared_data):
     n_ref, _ = fit_plane(pts[label == SCANNET_FLOOR])
     objects = (inst >= 0) & ~np.isin(label, [SCANNET_WALL, SCANNET_FLOOR, SCANNET_CEILING])
     lost = {}
-    for name, cfg in (("before", SupportConfig(robust_floor=False, keep_columns=False)), ("after", SupportConfig())):
+    for name, cfg in (("before", SupportConfig(robust_floor=False, keep_columns=False)), ("after", SupportConfig(keep_columns=True))):
         sup = find_support(den.cloud, cfg)
         walls = support_mask(pts, replace(sup, floor_plane=None))
         floor = support_mask(pts, sup) & ~walls
