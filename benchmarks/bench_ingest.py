@@ -3,7 +3,7 @@ proximity search, plus the shared IKEA set and the 300-source default database; 
 and writes them to benchmarks/results/ingest.md (atomically).
 
     python benchmarks/bench_ingest.py [--before 7d33bba] [--components 125 250 500 1000]
-        [--after-only 2000 4000] [--before-timeout 1200] [--repeat 3] [--repeat-below 60] [--quick]
+        [--after-only 2000 4000] [--before-timeout 1200] [--threads 1] [--repeat 3] [--repeat-below 60] [--quick]
 
 "before" is an older revision of the package (default: 7d33bba, the last one that measured every
 part against every probe), exported with ``git archive`` into a temporary folder; "after" is this
@@ -47,6 +47,7 @@ from scan2cad_jrd.synth.fragmented import fragmented_chair  # noqa: E402
 RESULTS = ROOT / "benchmarks" / "results" / "ingest.md"
 WORKER = ROOT / "benchmarks" / "ingest_worker.py"
 DEFAULT_BEFORE = "7d33bba"
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def _load() -> str:
@@ -56,10 +57,10 @@ def _load() -> str:
         return "n/a"
 
 
-def _machine(load_start: str) -> str:
+def _machine(load_start: str, threads: int) -> str:
     cpu = platform.processor() or platform.machine()
     return (f"{platform.system()} {platform.release()}, {cpu}, {os.cpu_count()} CPUs visible, "
-            f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, Python {platform.python_version()}, "
+            f"runs with {'/'.join(THREAD_VARS)}={threads}, Python {platform.python_version()}, "
             f"load average {load_start} at the start and {_load()} at the end (shared machine)")
 
 
@@ -72,9 +73,10 @@ def export_revision(rev: str, dest: Path) -> str:
                           capture_output=True, text=True).stdout.strip()
 
 
-def run_worker(tree: Path, spec: Dict, timeout: Optional[float], cache: Path) -> Optional[Dict]:
-    """One worker run with ``tree`` first on PYTHONPATH; None when it ran past ``timeout``."""
-    env = dict(os.environ, PYTHONPATH=str(tree), SCAN2CAD_CACHE=str(cache))
+def run_worker(tree: Path, spec: Dict, timeout: Optional[float], cache: Path, threads: int = 1) -> Optional[Dict]:
+    """One worker run with ``tree`` first on PYTHONPATH and ``threads`` OpenMP/BLAS threads; None
+    when it ran past ``timeout``."""
+    env = dict(os.environ, PYTHONPATH=str(tree), SCAN2CAD_CACHE=str(cache), **{k: str(threads) for k in THREAD_VARS})
     try:
         out = subprocess.run([sys.executable, str(WORKER), json.dumps(spec)], env=env, check=True,
                              capture_output=True, text=True, timeout=timeout)
@@ -86,7 +88,7 @@ def run_worker(tree: Path, spec: Dict, timeout: Optional[float], cache: Path) ->
 
 
 def measure(trees: Dict[str, Path], which: Sequence[str], spec_of, timeout: Optional[float], cache: Path,
-            repeat: int, repeat_below: float) -> Dict[str, Optional[Dict]]:
+            repeat: int, repeat_below: float, threads: int) -> Dict[str, Optional[Dict]]:
     """Run ``spec_of(name)`` with each tree of ``which``, interleaved, ``repeat`` rounds; a run longer
     than ``repeat_below`` s (or stopped at ``timeout``) is not repeated. Returns, per tree, the first
     run's result with the smallest wall and CPU seconds of its runs and the run count (None if stopped)."""
@@ -95,7 +97,7 @@ def measure(trees: Dict[str, Path], which: Sequence[str], spec_of, timeout: Opti
         for w in which:
             if r > 0 and (not runs[w] or runs[w][0] is None or runs[w][0]["wall_s"] > repeat_below):
                 continue
-            runs[w].append(run_worker(trees[w], spec_of(w), timeout, cache / w))
+            runs[w].append(run_worker(trees[w], spec_of(w), timeout, cache / w, threads))
     out: Dict[str, Optional[Dict]] = {}
     for w, rs in runs.items():
         if rs[0] is None:
@@ -126,6 +128,9 @@ def main(argv=None) -> int:
     ap.add_argument("--after-only", type=int, nargs="*", default=[2000, 4000])
     ap.add_argument("--before-timeout", type=float, default=1200.0)
     ap.add_argument("--n-per-category", type=int, default=100)
+    ap.add_argument("--threads", type=int, default=1,
+                    help="OpenMP/BLAS threads of every run (1: on a shared machine, multithreaded BLAS spins and "
+                         "the same SVD takes 0.5 to 9 s)")
     ap.add_argument("--repeat", type=int, default=3, help="rounds of each measurement (the fastest is kept)")
     ap.add_argument("--repeat-below", type=float, default=60.0, help="only runs faster than this (s) are repeated")
     ap.add_argument("--quick", action="store_true", help="components 125 250, no after-only, 10 per category")
@@ -148,7 +153,7 @@ def main(argv=None) -> int:
             row = {"n": n, "vertices": len(frag.mesh.vertices), "faces": len(frag.mesh.faces), "before": None}
             which = ("after", "before") if n in args.components else ("after",)
             row.update(measure(trees, which, lambda w: spec, args.before_timeout, tmp / "cache", args.repeat,
-                               args.repeat_below))
+                               args.repeat_below, args.threads))
             if n in args.components:
                 if row["before"] is None:
                     row["extrapolated"] = _extrapolate(*zip(*measured_before), n) if measured_before else None
@@ -168,7 +173,8 @@ def main(argv=None) -> int:
                                 "n_per_category": args.n_per_category}))
         for name, spec_of in sets:
             row = {"set": name}
-            row.update(measure(trees, ("after", "before"), spec_of, None, tmp / "cache", args.repeat, args.repeat_below))
+            row.update(measure(trees, ("after", "before"), spec_of, None, tmp / "cache", args.repeat, args.repeat_below,
+                               args.threads))
             set_rows.append(row)
             print(row, flush=True)
 
@@ -176,7 +182,7 @@ def main(argv=None) -> int:
     lines = [
         "# Ingest benchmark (meshes with many connected components)",
         "",
-        f"- machine: {_machine(load_start)}",
+        f"- machine: {_machine(load_start, args.threads)}",
         f"- command: `{cmd}`",
         f"- before: `{before_desc}` (every part measured against every probe: one ray-casting scene per part "
         "queried by all probes, dense merge); after: this checkout (one probe index, each part measured only "
