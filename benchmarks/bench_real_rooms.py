@@ -20,7 +20,9 @@ so every point the front end kept or removed is an input vertex, found again by 
   (:mod:`scan2cad_jrd.export.instance_accuracy`). Exported objects and annotated instances (all of
   them, walls and clutter too, so that an exported wall piece is told apart from a missed chair)
   are matched one to one greedily by IoU, at IoU >= 0.5. Recall: the share of furniture matched;
-  precision: the share of exported objects matched to furniture.
+  precision: the share of exported objects matched to furniture. This primary figure follows the
+  official ScanNet convention (IoU over all vertices, unannotated ones included); a secondary line
+  (:func:`match_annotated`) leaves the unannotated vertices (label -1) out of both sides.
 * **Category right**: the category the result reports (``"unknown"`` for "no good match" counts
   as wrong) equals the mapped category; the retrieved source's category is listed next to it.
 * **Points lost**: of each object's vertices, the share the denoise stage drops; of those it keeps,
@@ -157,6 +159,14 @@ def _index_of(tree: cKDTree, points: np.ndarray, what: str) -> np.ndarray:
     return idx.astype(np.int64)
 
 
+def match_annotated(pred: np.ndarray, truth: np.ndarray) -> Tuple[InstanceMatching, int]:
+    """The secondary convention: the matching with the unannotated vertices (truth -1) left out of
+    both sides (neither in a prediction's size nor in the truth), and the number of predictions
+    (those lying wholly on unannotated vertices still count, as unmatched, in the precision)."""
+    n_pred = len(np.unique(pred[pred >= 0]))
+    return match_instances(np.where(truth >= 0, pred, -1), truth, IOU), n_pred
+
+
 def analyse(item_dir: Path, points: np.ndarray, truth: np.ndarray) -> dict:
     """Everything the scoring needs from one finished item whose input points are ``points`` (N, 3):
     per input point the exported object (pred, -1 none) and the front end's masks; the matching
@@ -255,8 +265,10 @@ def segmentation_sweep(a: dict, truth: np.ndarray, furniture: List[int], mesh: O
         for i, inst in enumerate(step.instances):
             pred[idx_sup[inst]] = i
         m = match_instances(pred, truth, IOU)
+        m_ann, _ = match_annotated(pred, truth)
         dropped = sum("too large" in w for w in step.warnings)
         out.append({"eps": eps, "n": len(step.instances), "found": sum(g in m.pred_of for g in furniture),
+                    "found_annotated": sum(g in m_ann.pred_of for g in furniture),
                     "dropped_large": dropped, "median_best_iou": float(np.median([m.best_iou(g) for g in furniture]))})
     return out
 
@@ -278,6 +290,7 @@ def bench_scannet(folder: Path, work: Path, resources, image: bool, resume: bool
     a = analyse(run["item_dir"], points, truth)
     rows = object_rows(a, points, truth, furniture, names, cats)
     m = a["matching"]
+    m_ann, n_pred = match_annotated(a["pred"], truth)
     truth_of = m.truth_of
     exported = []
     for o in a["objects"]:
@@ -291,6 +304,8 @@ def bench_scannet(folder: Path, work: Path, resources, image: bool, resume: bool
     out = {"run": run, "rows": rows, "exported": exported,
            "n_exported_furniture": sum(1 for g in truth_of.values() if cats.get(g)), "furniture": furniture, "issue": issue,
            "recall": m.recall(furniture), "recall_issue": m.recall(issue), "precision": m.precision(furniture),
+           "annotated": {"found": sum(g in m_ann.pred_of for g in furniture), "n_pred": n_pred,
+                         "matched_furniture": sum(1 for g in m_ann.truth_of.values() if cats.get(g))},
            "support_mismatch": a["support_mismatch"], "support": a["support_summary"],
            "sweep": segmentation_sweep(a, truth, furniture, ScanMesh(points, scene.faces, scene.cloud.colors,
                                                                      np.zeros(0, np.int64))),
@@ -452,6 +467,10 @@ def _scannet_section(sc: dict) -> List[str]:
           f"nightstands) | {_pct(sc['recall_issue'])} | >= 90 % | {_met(sc['recall_issue'] >= GOALS['recall'])} |",
           f"| precision (exported objects matched to furniture) | {sc['n_exported_furniture']}/{len(sc['exported'])} "
           f"({_pct(sc['precision'])}) | | |",
+          f"| *secondary, unannotated vertices ignored*: furniture recall / precision at IoU 0.5 | "
+          f"{sc['annotated']['found']}/{len(fur)} ({_pct(sc['annotated']['found'] / max(1, len(fur)))}) / "
+          f"{sc['annotated']['matched_furniture']}/{sc['annotated']['n_pred']} "
+          f"({_pct(sc['annotated']['matched_furniture'] / max(1, sc['annotated']['n_pred']))}) | | |",
           f"| category right, of the matched (reported category; \"unknown\" is wrong) | "
           f"{sum(r['reported'] == r['category'] for r in matched)}/{len(matched)} ({_pct(sc['category'])}) | "
           f">= 80 % | {_met(bool(matched) and sc['category'] >= GOALS['category'])} |",
@@ -486,16 +505,23 @@ def _scannet_section(sc: dict) -> List[str]:
         L.append(f"| {e['k']} | {e['category']} ({e['source_category']}) | {e['match']} | "
                  f"{e['confidence']:.2f} | {e['n_points']} | {e['matched'] or '-'} | {e['best'] or '-'} | "
                  f"{_cm(e['own_cm'])} |")
+    L += ["", "The primary figures follow the official ScanNet convention: the IoU is counted over all vertices, "
+          "so the vertices ScanNet left unannotated (label -1: e.g. many of a stool's leg vertices) count against "
+          "a prediction that holds them. The secondary line leaves them out of both sides (neither in a "
+          "prediction's size nor in the truth); a prediction lying wholly on unannotated vertices still counts "
+          "as unmatched in its precision."]
     L += ["", "### Segmentation alone, other DBSCAN radii and the mesh segmentation", "",
           "The segment step rerun on the support stage's cloud (gravity frame), nothing else changed: how many of the "
           f"{len(fur)} furniture objects come out as one instance (IoU >= 0.5), before any later filter.", "",
-          "| DBSCAN radius | instances | furniture found | clusters dropped as too large | median best IoU |",
-          "|---|---:|---:|---:|---:|"]
+          "| DBSCAN radius | instances | furniture found | found, unannotated ignored (secondary) | "
+          "clusters dropped as too large | median best IoU |",
+          "|---|---:|---:|---:|---:|---:|"]
     for s in sc["sweep"]:
         eps = ("default (adaptive: 4 x the median spacing, at least 5 cm)" if s["eps"] is None else
                "no DBSCAN: mesh over-segmentation merged into objects (`mesh_segmentation = true`)" if s["eps"] == "mesh"
                else f"{100 * s['eps']:.1f} cm")
-        L.append(f"| {eps} | {s['n']} | {s['found']}/{len(fur)} | {s['dropped_large']} | {s['median_best_iou']:.2f} |")
+        L.append(f"| {eps} | {s['n']} | {s['found']}/{len(fur)} | {s['found_annotated']}/{len(fur)} | "
+                 f"{s['dropped_large']} | {s['median_best_iou']:.2f} |")
     L += ["", "### Category map (ScanNet name -> ours)", "",
           "| ours | ScanNet names |", "|---|---|"]
     for cat in sorted(set(CATEGORY_MAP.values())):

@@ -121,9 +121,10 @@ class SegmentStepConfig:
         skipped; "" (default) always clusters.
     mesh_segmentation : when the scan is a mesh whose triangles are given (:class:`ScanMesh`),
         segment its over-segmentation (``mesh_segments``, ``mesh_objects``; the object filters of
-        ``cluster``) instead of DBSCAN. Off by default: on ScanNet scene0000_00 it finds 7/22
-        furniture objects at IoU 0.5 against DBSCAN's 1/22 in the segmentation alone, but over a
-        hundred small pieces besides (see benchmarks/results/real_rooms.md).
+        ``cluster``) instead of DBSCAN. Off by default: on ScanNet scene0000_00 it finds 5/22
+        furniture objects at IoU 0.5 in 43 pieces against DBSCAN's 1/22 in the segmentation alone
+        (benchmarks/results/real_rooms.md), but on generated reconstructed room meshes fewer than
+        DBSCAN (47/59 against 52/59).
     """
 
     cluster: SegmentConfig = SegmentConfig()

@@ -56,13 +56,13 @@ def test_table_and_box_come_out_as_two_objects():
 
 
 def test_without_merging_the_table_falls_apart():
-    # the legs meet the top's underside at a concave seam: with no small-segment absorption, only
-    # the resting rule joins them
+    # the legs meet the top's underside at a concave seam: with no small-segment absorption and no
+    # region-level rules (rounds = 0), only the resting rule joins them
     v, f, table, _ = _scene()
     segs = over_segment(v, f, config=MeshSegmentConfig(min_triangles=1))
     on = segment_objects(v, segs, _ideal_removal(v))
     assert any(v[i, 2].min() < 0.1 and v[i, 2].max() > 0.74 for i in on.instances)
-    objs = segment_objects(v, segs, _ideal_removal(v), MeshObjectConfig(rest_tolerance=-1.0))
+    objs = segment_objects(v, segs, _ideal_removal(v), MeshObjectConfig(rest_tolerance=-1.0, rounds=0))
     assert not any(v[i, 2].min() < 0.1 and v[i, 2].max() > 0.74 for i in objs.instances)  # top and legs apart
 
 
