@@ -4,11 +4,15 @@ Open3D's DBSCAN groups the points into connected clusters. Objects that touch (a
 a table, a lamp on a desk) end up in one cluster, so a second pass splits a cluster at its highest
 large horizontal surface: the surface (a table top) is taken out, the rest is re-clustered, and the
 pieces that hang from the surface without rising above it (legs, aprons, drawers) go back to it
-while pieces that rise above it (a chair back, an object standing on it) become objects of their
-own; small pieces go to their nearest neighbour. Then two merge passes undo over-segmentation of
+while pieces that rise above it (a chair pushed under a table, an object standing on it) become
+objects of their own; small pieces go to their nearest neighbour. A surface splits only when it is
+a free top: a board that an object's own frame surrounds (a shelf board between a bookcase's side
+panels) splits nothing, and a piece that rises from its edge across its width (a chair's back, a
+sofa's back) stays with it (:func:`split_cluster`). Then merge passes undo over-segmentation of
 sparse scans: a cluster hanging in the air (a far table top that fell apart from its legs) absorbs
-what stands under it, and small floor-standing fragments (a leg seen by a few pixels) join their
-nearest object. Scans that come segmented are taken as they are (:func:`instances_from_attribute`,
+what stands under it, small floor-standing fragments (a leg seen by a few pixels) join their
+nearest object, and pieces inside a bigger object's box (a leg under its top, also across a gap
+that the scan left between them) join it. Scans that come segmented are taken as they are (:func:`instances_from_attribute`,
 :func:`instances_from_folder`).
 
 Large clouds (more than ``max_points``) are clustered on one representative point per voxel (the
@@ -27,7 +31,7 @@ from pathlib import Path
 from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
 
 from scan2cad_jrd.deps import open3d
 from scan2cad_jrd.errors import InputError, PathLike
@@ -81,6 +85,14 @@ class SegmentConfig:
         such strips (6-9 cm thick, 0.6-3.3 m long) were exported as "cabinets" and "displays".
     above_margin, rise_fraction : a piece with more than ``rise_fraction`` of its points higher than
         ``above_margin`` above the surface is its own object.
+    back_min_span, back_edge_share : a rising piece whose footprint above the surface spans at least
+        ``back_min_span`` of the surface's extent along the piece's major axis and lies, across it,
+        in the outer ``back_edge_share`` of the surface (or beyond it) is the back of the surface's
+        object (:func:`is_back_of`; ``back_min_span`` 0: off).
+    surround_share : a surface at least this share of whose points lie inside the footprint of a
+        piece that passes through its level (below and above it) is a board inside that piece's
+        frame and splits nothing (:func:`surrounds`; 0: off).
+    leg_gap, leg_max_width : see :func:`merge_enclosed` (``leg_gap`` 0: off).
     max_points : clouds with more points are clustered on voxel representatives (about this many,
         the voxel at most ``eps / min_voxel_ratio``) and the labels propagated to every point by
         nearest representative; point-count thresholds then count representatives. 0: never.
@@ -124,6 +136,11 @@ class SegmentConfig:
     floating_gap: float = 0.6
     above_margin: float = 0.05
     rise_fraction: float = 0.1
+    back_min_span: float = 0.7
+    back_edge_share: float = 0.3
+    surround_share: float = 0.8
+    leg_gap: float = 0.6
+    leg_max_width: float = 0.2
     max_points: int = 100_000
     min_voxel_ratio: float = 2.5
     spacing_samples: int = 20_000
@@ -145,6 +162,11 @@ class SegmentConfig:
             raise InputError("need 0 <= enclosed_share < 1, enclosed_gap >= 0, 0 < enclosed_inside <= 1 and "
                              f"enclosed_margin >= 0, got {self.enclosed_share}, {self.enclosed_gap}, "
                              f"{self.enclosed_inside}, {self.enclosed_margin}")
+        if not (0 <= self.back_min_span <= 1 and 0 < self.back_edge_share <= 0.5 and 0 <= self.surround_share <= 1
+                and self.leg_gap >= 0 and self.leg_max_width >= 0):
+            raise InputError("need back_min_span, surround_share in [0, 1], back_edge_share in (0, 0.5] and leg_gap, "
+                             f"leg_max_width >= 0, got {self.back_min_span}, {self.surround_share}, "
+                             f"{self.back_edge_share}, {self.leg_gap}, {self.leg_max_width}")
         if self.max_points and self.max_points < 1000:
             raise InputError(f"max_points must be 0 (off) or >= 1000, got {self.max_points}")
         if not self.min_voxel_ratio >= 1 or self.spacing_samples < 100:
@@ -253,6 +275,51 @@ def find_surface_height(z: np.ndarray, xy: np.ndarray, config: SegmentConfig) ->
     return None
 
 
+def _quantile_range(values: np.ndarray, q: float = 0.02) -> Tuple[float, float]:
+    lo, hi = np.quantile(values, [q, 1.0 - q])
+    return float(lo), float(hi)
+
+
+def is_back_of(piece_xy: np.ndarray, surface_xy: np.ndarray, config: SegmentConfig) -> bool:
+    """Whether a piece rising above a surface is the back of the surface's own object.
+
+    ``piece_xy`` (P, 2): the footprint of the piece's points above the surface; ``surface_xy``
+    (S, 2): the surface's points. In the frame of the piece's principal footprint axes, the piece
+    spans at least ``back_min_span`` of the surface's extent along its major axis and lies, across
+    it, in the outer ``back_edge_share`` of the surface or beyond (its median there): a chair's or a
+    sofa's back rising from the rear edge of the seat, a headboard. What stands *on* a top (a mug,
+    a box, a monitor on a desk) is narrower than the top or stands inside it. Fixes: the 1.24 m
+    IKEA AGAM chair and the INGOLF chair were cut into a back and the rest at the seat
+    (``benchmarks/results/real_cad.md``). Limit: a television on a stand of about its width, at the
+    stand's rear edge, is taken for the stand's back.
+    """
+    if config.back_min_span <= 0 or len(piece_xy) < 3 or len(surface_xy) < 3:
+        return False
+    centred = piece_xy - piece_xy.mean(0)
+    _, vecs = np.linalg.eigh(centred.T @ centred)  # ascending: column 1 is the major axis
+    minor, major = vecs[:, 0], vecs[:, 1]
+    p0, p1 = _quantile_range(piece_xy @ major)
+    s0, s1 = _quantile_range(surface_xy @ major)
+    span = (min(p1, s1) - max(p0, s0)) / max(s1 - s0, 1e-9)
+    v0, v1 = _quantile_range(surface_xy @ minor)
+    across = float(np.median(piece_xy @ minor))
+    edge = config.back_edge_share * (v1 - v0)
+    return span >= config.back_min_span and (across <= v0 + edge or across >= v1 - edge)
+
+
+def surrounds(piece_xy: np.ndarray, surface_xy: np.ndarray, share: float) -> bool:
+    """Whether at least ``share`` of the points ``surface_xy`` (S, 2) lie inside the convex hull of
+    ``piece_xy`` (P, 2) (False for a degenerate hull or ``share`` 0)."""
+    if share <= 0 or len(piece_xy) < 3 or len(surface_xy) == 0:
+        return False
+    try:
+        hull = ConvexHull(piece_xy)
+        inside = Delaunay(piece_xy[hull.vertices]).find_simplex(surface_xy) >= 0
+    except QhullError:
+        return False
+    return float(np.mean(inside)) >= share
+
+
 def split_cluster(points: np.ndarray, config: SegmentConfig) -> List[np.ndarray]:
     """Split one cluster (points (K, 3), gravity frame) at its highest large horizontal surface.
 
@@ -260,8 +327,18 @@ def split_cluster(points: np.ndarray, config: SegmentConfig) -> List[np.ndarray]
     of its own when more than ``rise_fraction`` of it lies ``above_margin`` above the surface and it
     either *sits on* the surface (its bottom within two bands of it: clutter on a table) or the
     surface is at least ``through_min_height`` high (a chair back next to a table top). Every other
-    piece hangs from the surface (legs, aprons, drawers) and stays with it. Returns index arrays into
-    ``points`` (one array, all points, when there is nothing to split).
+    piece hangs from the surface (legs, aprons, drawers) and stays with it. The surface must be a
+    free top:
+
+    * a piece that passes through the surface's level (points below it and ``min_points`` above
+      ``above_margin`` over it: the top ends of side panels may be a small share) and whose
+      footprint surrounds the surface (:func:`surrounds`, ``surround_share``) makes the surface a
+      board inside that piece's frame, and nothing is split: a shelf board between a bookcase's
+      side panels (Poly Haven's bookshelf and cabinet were cut at their shelf boards at 1.16 and
+      1.66 m, their upper parts split off), a seat inside its chair's legs and back;
+    * a rising piece that is the surface's back (:func:`is_back_of`) stays with it.
+
+    Returns index arrays into ``points`` (one array, all points, when there is nothing to split).
     """
     everything = [np.arange(len(points), dtype=np.int64)]
     h = find_surface_height(points[:, 2], points[:, :2], config)
@@ -276,15 +353,24 @@ def split_cluster(points: np.ndarray, config: SegmentConfig) -> List[np.ndarray]
     if len(rest) == 0:
         return everything
     rest_labels = dbscan_labels(points[rest], config.eps, config.min_points)
+    surface_xy = points[surface, :2]
     attached = [surface]  # pieces of the surface object
     separate: List[np.ndarray] = []
     for piece in _groups(rest_labels):
         idx = rest[piece]
         z = points[idx, 2]
+        above = z > h + config.above_margin
         # Robust tests: a few flying pixels above a table leg must not make it an object of its own.
-        rises = np.mean(z > h + config.above_margin) > config.rise_fraction
+        rises = np.mean(above) > config.rise_fraction
         sits_on = np.quantile(z, 0.02) >= h - 2 * config.surface_band
-        (separate if rises and (sits_on or h >= config.through_min_height) else attached).append(idx)
+        passes = not sits_on and np.count_nonzero(above) >= config.min_points  # below and above the surface
+        if passes and surrounds(points[idx, :2], surface_xy, config.surround_share):
+            return everything
+        if rises and (sits_on or h >= config.through_min_height) and not is_back_of(points[idx[above], :2],
+                                                                                    surface_xy, config):
+            separate.append(idx)
+        else:
+            attached.append(idx)
 
     def big_enough(sel: np.ndarray) -> bool:
         return len(sel) >= config.min_cluster_points and float(np.ptp(points[sel], axis=0).max()) >= config.min_size
@@ -367,6 +453,24 @@ def merge_fragments(points: np.ndarray, instances: List[np.ndarray], config: Seg
     return merged, int(np.sum(target != np.arange(len(instances))))
 
 
+def footprint_width(xy: np.ndarray) -> float:
+    """The extent of ``xy`` (K, 2) across its principal axis (its minor footprint extent, m)."""
+    if len(xy) < 3:
+        return 0.0
+    centred = xy - xy.mean(0)
+    _, vecs = np.linalg.eigh(centred.T @ centred)
+    return float(np.ptp(centred @ vecs[:, 0]))
+
+
+def gap_below(top: np.ndarray, piece: np.ndarray, margin: float) -> float:
+    """How far above the top of ``piece`` (K, 3) the lowest point of ``top`` (M, 3) over the
+    piece's XY box (grown by ``margin``) and above its top lies (inf when there is none)."""
+    lo, hi = piece[:, :2].min(0) - margin, piece[:, :2].max(0) + margin
+    z_top = float(piece[:, 2].max())
+    over = np.all((top[:, :2] >= lo) & (top[:, :2] <= hi), axis=1) & (top[:, 2] > z_top)
+    return float(top[over, 2].min() - z_top) if over.any() else float("inf")
+
+
 def merge_enclosed(points: np.ndarray, instances: List[np.ndarray], config: SegmentConfig) -> Tuple[List[np.ndarray], int]:
     """Merge clusters that are pieces of a bigger neighbour into it.
 
@@ -376,8 +480,16 @@ def merge_enclosed(points: np.ndarray, instances: List[np.ndarray], config: Segm
     ``enclosed_margin`` above ``b``'s top). That is a table leg cut off under its top, a chair's seat
     apart from its legs, a cabinet's plinth: on generated rooms these fragments were most of the
     spurious objects. What stands beside a bigger object (a bin by a cabinet) is outside its box, and
-    what stands on it (a monitor on a desk) rises above its top, so neither joins. Smallest first,
-    each into the biggest qualifying cluster. Returns ``(instances, number merged)``.
+    what stands on it (a monitor on a desk) rises above its top, so neither joins.
+
+    A *leg under a top* joins across a wider gap: ``a`` (inside ``b``'s box as above) whose
+    footprint is at most ``leg_max_width`` across (the minor extent of its principal XY axes) and
+    over whose footprint (its XY box grown by ``eps``) ``b`` has points above ``a``'s top, the lowest
+    of them at most ``leg_gap`` above it. A single depth view often sees a leg and the top's upper
+    face but not the top's underside or the leg's joint: the IKEA LACK, LIDEN and JOKKMOKK tables
+    and Poly Haven's wooden table lost legs across 7-16 cm gaps as separate objects
+    (``benchmarks/results/real_cad.md``). A bin or a chair under a table is wider than a leg.
+    Smallest first, each into the biggest qualifying cluster. Returns ``(instances, number merged)``.
     """
     n = len(instances)
     if n < 2 or config.enclosed_share <= 0:
@@ -397,10 +509,12 @@ def merge_enclosed(points: np.ndarray, instances: List[np.ndarray], config: Segm
         inside = ((pts[None, :, :2] >= lo[cand, None, :2] - m) & (pts[None, :, :2] <= hi[cand, None, :2] + m)).all(-1)
         inside &= (pts[None, :, 2] <= hi[cand, None, 2] + m)
         ok = cand[inside.mean(1) >= config.enclosed_inside]
+        leg = config.leg_gap > 0 and footprint_width(pts[:, :2]) <= config.leg_max_width
         for b in ok[np.argsort(-sizes[ok], kind="stable")]:
             if b not in trees:
                 trees[b] = cKDTree(points[instances[b]])
-            if np.isfinite(trees[b].query(pts, k=1, distance_upper_bound=config.enclosed_gap)[0]).any():
+            near = np.isfinite(trees[b].query(pts, k=1, distance_upper_bound=config.enclosed_gap)[0]).any()
+            if near or (leg and gap_below(points[instances[b]], pts, config.eps) <= config.leg_gap):
                 target[a] = b
                 break
     root = target.copy()

@@ -11,6 +11,7 @@ from scan2cad_jrd.frontend.segment import (
     instances_from_attribute,
     instances_from_clouds,
     instances_from_folder,
+    is_back_of,
     is_wall_strip,
     median_spacing,
     merge_enclosed,
@@ -224,8 +225,9 @@ def test_merge_enclosed_joins_a_cut_off_leg_under_its_top():
 def test_merge_enclosed_needs_the_gap_and_the_share():
     rng = np.random.default_rng(1)
     top = _box_points([0, 0, 0.71], [1.2, 0.8, 0.75], 2000, rng)
-    far_leg = _box_points([0.05, 0.05, 0.0], [0.1, 0.1, 0.5], 200, rng)  # 21 cm below the top
-    pts = np.r_[top, far_leg]
+    # 21 cm below the top and 30 cm wide (a bin under the table, not a leg)
+    far_box = _box_points([0.05, 0.05, 0.0], [0.35, 0.35, 0.5], 200, rng)
+    pts = np.r_[top, far_box]
     inst = [np.arange(2000), np.arange(2000, 2200)]
     assert merge_enclosed(pts, inst, SegmentConfig())[1] == 0
     assert merge_enclosed(pts, inst, SegmentConfig(enclosed_gap=0.25))[1] == 1
@@ -250,3 +252,104 @@ def test_wall_strip_is_recognised_at_any_heading():
     assert not is_wall_strip(_box_points([0, 0, 0.1], [1.2, 0.06, 0.9], 2000, rng), cfg)
     assert not is_wall_strip(_box_points([0, 0, 0], [0.4, 0.06, 0.35], 2000, rng), cfg)
     assert not is_wall_strip(strip, SegmentConfig(strip_min_length=0.0))
+
+
+def _turned(pts, deg, about=(0.0, 0.0)):
+    a = np.radians(deg)
+    rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    c = np.array([about[0], about[1], 0.0])
+    return (pts - c) @ rot.T + c
+
+
+def _high_chair(rng, deg=0.0):
+    """A 1.25 m high chair (the IKEA AGAM kind): a 45 x 45 cm seat at 0.73 m on four legs and a back
+    rising from the seat's rear edge, 1 cm apart from it; turned ``deg`` about Z."""
+    boxes = [(np.array([-0.225, -0.225, 0.70]), np.array([0.225, 0.225, 0.74])),  # seat
+             (np.array([-0.2, -0.225, 0.75]), np.array([0.2, -0.185, 1.25]))]  # back
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            c = np.array([sx * 0.19, sy * 0.19])
+            boxes.append((np.r_[c - 0.02, 0.0], np.r_[c + 0.02, 0.70]))
+    return _turned(sample_boxes(boxes, 8000.0, rng), deg)
+
+
+@pytest.mark.parametrize("deg", [0.0, 35.0])
+def test_a_chair_with_a_tall_back_is_one_instance(deg):
+    """The back rises from the seat's edge across its width: the chair's own back, not an object
+    standing on the seat (before: split at the seat, the back an object of its own)."""
+    pts = _high_chair(np.random.default_rng(7), deg)
+    assert find_surface_height(pts[:, 2], pts[:, :2], SegmentConfig()) == pytest.approx(0.74, abs=0.02)
+    assert len(split_cluster(pts, SegmentConfig())) == 1
+    seg = segment_instances(PointCloud(pts))
+    assert len(seg) == 1 and len(seg.instances[0]) >= 0.99 * len(pts)
+    # the back rule alone keeps it (the legs' frame also surrounds the seat: the surround rule);
+    # both off, the old behaviour: the back (with the legs) is split off the seat
+    assert len(split_cluster(pts, SegmentConfig(surround_share=0.0))) == 1
+    assert len(split_cluster(pts, SegmentConfig(back_min_span=0.0, surround_share=0.0))) == 2
+
+
+def test_is_back_of_needs_the_width_and_the_edge():
+    rng = np.random.default_rng(8)
+    surface = rng.uniform([0, 0], [1.2, 0.8], (3000, 2))
+    cfg = SegmentConfig()
+    back = rng.uniform([0.05, 0.74], [1.15, 0.8], (500, 2))  # along the rear edge, 92 % of the width
+    monitor = rng.uniform([0.3, 0.6], [0.85, 0.66], (500, 2))  # at the rear, 46 % of the width
+    runner = rng.uniform([0.05, 0.35], [1.15, 0.45], (500, 2))  # full width, in the middle
+    assert is_back_of(back, surface, cfg)
+    assert not is_back_of(monitor, surface, cfg)
+    assert not is_back_of(runner, surface, cfg)
+    assert not is_back_of(back, surface, SegmentConfig(back_min_span=0.0))
+
+
+def _bookcase(rng):
+    """A 0.9 x 0.35 x 1.8 m open bookcase seen from the front: two side panels (seen obliquely,
+    sparse), shelf boards at 0.9 and 1.6 m, its top not seen, and books on the 1.6 m board; turned
+    20 degrees about Z."""
+    sides = [(np.array([0.0, 0.0, 0.0]), np.array([0.02, 0.35, 1.8])),
+             (np.array([0.88, 0.0, 0.0]), np.array([0.9, 0.35, 1.8]))]
+    boards = [(np.array([0.02, 0.0, z - 0.02]), np.array([0.88, 0.35, z])) for z in (0.9, 1.6)]
+    books = [(np.array([0.1, 0.1, 1.6]), np.array([0.4, 0.3, 1.8]))]
+    pts = np.r_[sample_boxes(sides, 2000.0, rng), sample_boxes(boards + books, 8000.0, rng)]
+    return _turned(pts, 20.0, (0.45, 0.17))
+
+
+def test_a_bookcase_with_shelf_boards_is_not_split():
+    """The highest seen surface is a shelf board between the side panels: a board inside the
+    bookcase's frame, not a free top (before: the bookcase was split off its board)."""
+    pts = _bookcase(np.random.default_rng(9))
+    assert find_surface_height(pts[:, 2], pts[:, :2], SegmentConfig()) == pytest.approx(1.6, abs=0.03)
+    assert len(split_cluster(pts, SegmentConfig())) == 1
+    assert len(split_cluster(pts, SegmentConfig(surround_share=0.0))) >= 2
+    assert len(segment_instances(PointCloud(pts))) == 1
+
+
+def test_a_table_with_gaps_under_its_top_is_one_instance():
+    """A leg 10 cm below the top (a single view sees the top's upper face and the leg, not the
+    joint) and a leg's foot seen alone 50 cm below it are the table's; a bin under the table
+    (wider than a leg) stays an object (before: the leg and the foot objects of their own)."""
+    rng = np.random.default_rng(10)
+    top = (np.array([0.0, 0.0, 0.71]), np.array([1.2, 0.8, 0.75]))
+    legs = [(np.array([x, y, 0.0]), np.array([x + 0.06, y + 0.06, 0.71])) for x, y in ((0.03, 0.03), (1.11, 0.03))]
+    legs.append((np.array([0.03, 0.71, 0.0]), np.array([0.09, 0.77, 0.61])))  # 10 cm below the top
+    legs.append((np.array([1.11, 0.71, 0.0]), np.array([1.17, 0.77, 0.2])))  # its foot only
+    table = _turned(sample_boxes([top] + legs, 8000.0, rng), 30.0)
+    bin_ = sample_boxes([(np.array([0.45, 0.25, 0.0]), np.array([0.75, 0.55, 0.45]))], 8000.0, rng)
+    pts = np.r_[table, _turned(bin_, 30.0)]
+    truth = np.r_[np.zeros(len(table), int), np.ones(len(bin_), int)]
+    seg = segment_instances(PointCloud(pts))
+    assert len(seg) == 2, [len(i) for i in seg.instances]
+    assert instance_iou(seg.instances, truth).max(axis=0).min() > 0.99
+    assert len(segment_instances(PointCloud(pts), SegmentConfig(leg_gap=0.0))) == 4
+
+
+def test_a_mug_on_a_table_and_a_monitor_at_its_edge_still_split():
+    rng = np.random.default_rng(11)
+    table = sample_boxes(table_boxes(0.6, 0.4), 8000.0, rng)
+    mug = sample_boxes([(np.array([0.3, 0.3, 0.75]), np.array([0.38, 0.38, 0.85]))], 8000.0, rng)
+    monitor = sample_boxes([(np.array([0.5, 0.68, 0.75]), np.array([1.05, 0.72, 1.1]))], 8000.0, rng)
+    pts = _turned(np.r_[table, mug, monitor], 25.0)
+    truth = np.r_[np.zeros(len(table), int), np.ones(len(mug), int), np.full(len(monitor), 2)]
+    seg = segment_instances(PointCloud(pts))
+    assert len(seg) == 3
+    # the mug's and the monitor's bottoms lie in the top's band and stay with the table
+    assert instance_iou(seg.instances, truth).max(axis=0).min() > 0.8
