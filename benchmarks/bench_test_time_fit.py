@@ -12,8 +12,13 @@ gravity frame of the room (Z up, floor at 0, metres). Each object is fitted by t
 
 * **network** — the chain before the test-time fit: retrieve, yaw search (pose), the network's
   deformation (the pipeline's default until this benchmark);
-* **fit** — the pipeline's default now: the same, then the test-time fit of the top-5 candidates
-  with what a scan file gives: the floor (support term), no cameras (no free-space term);
+* **fit_1yaw** — the same, then the test-time fit of the top-5 candidates from the pose stage's
+  yaw only (``TestTimeFitConfig(quarter_turns=False, footprint_starts=False)``: the fit's yaw stays
+  within ±``max_yaw_deg`` of it), with what a scan file gives: the floor (support term), no cameras
+  (no free-space term);
+* **fit** — the pipeline's default now: the same with the default yaw starts (the pose stage's yaw,
+  its quarter turns and the footprint's minimum-area-rectangle orientation with its quarter turns,
+  pre-screened, the best start per candidate fitted);
 * **scene_hint** — the same with the viewpoint hint for room scans (``scene_viewpoint``: 1.5 m above
   the centre of the bounding box of the scan's object points; the refine stage's ``viewpoint_hint``);
 * **cameras** — the same with the scanner's true camera positions and the view of every point.
@@ -23,6 +28,16 @@ area-uniform samples) against the complete truth shape (4096 samples), both in t
 canonical normalisation (bbox centre, unit diagonal) — the figure of ``scan2cad_jrd.demo`` — and
 the same for the Poisson surface of the object's scan points; category right; yaw error modulo the
 shape's rotational symmetry about Z (as in ``bench_yaw.py``); the test-time fit's wall time per object.
+
+Yaw figures. ``yaw err median`` / ``within 15°`` of the first table: over every object, the error
+modulo the truth's rotational symmetry order about Z (4: a quarter turn maps the truth samples onto
+themselves within 2 % of the diagonal; 2: a half turn does; else 1). The "yaw, measured fairly"
+table adds, per variant: the same figures over the objects whose reported category (the source's,
+before the confidence's "unknown") is the true one and whose truth is not round — round-topped
+tables (families pedestal and tripod, ``bench_yaw.ROUND_FAMILIES``) have no defined yaw and are
+counted apart; and the cabinets' **180° flip rate**: the share of true cabinets whose raw yaw error
+``wrap(yaw - true yaw)`` (not reduced by the symmetry order, which would hide a front/back flip of
+a box cabinet) lies within 15° of 180°.
 
 Calibration of the confidence (``models.confidence``): the features of every fit of the "fit"
 variant (natural retrieval) plus, as wrong matches, the same objects fitted with a wrong category
@@ -42,7 +57,7 @@ from typing import Dict, List
 import numpy as np
 import torch
 
-from bench_yaw import sym_error, symmetry_order
+from bench_yaw import ROUND_FAMILIES, sym_error, symmetry_order, wrap_deg
 from provenance import header, publish
 from scan2cad_jrd.export.meshes import deform_source_parts
 from scan2cad_jrd.geometry.canonical import fit_normalization
@@ -58,7 +73,7 @@ from scan2cad_jrd.geometry.poisson import PoissonConfig, poisson_samples
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "test_time_fit.md"
-VARIANTS = ("network", "fit", "scene_hint", "cameras")
+VARIANTS = ("network", "fit_1yaw", "fit", "scene_hint", "cameras")
 N_SAMPLES = 4096
 RIDGE = 1.0  # the logistic fit's ridge: with ~80 fits and correlated features a weak one gave a
 # free-space weight of the wrong sign
@@ -108,9 +123,10 @@ def yaw_of(m: np.ndarray) -> float:
     return float(np.degrees(np.arctan2(m[1, 0], m[0, 0])))
 
 
-def fit_objects(fitter: Fitter, objs: List[dict], wrong_hint: bool = False) -> Dict[str, tuple]:
+def fit_objects(fitter: Fitter, objs: List[dict], wrong_hint: bool = False,
+                one_yaw: Fitter = None) -> Dict[str, tuple]:
     """variant → (results, test-time fit seconds) of ``objs`` (one room); ``wrong_hint``: only the
-    "fit" variant, each object with a wrong category hint."""
+    "fit" variant, each object with a wrong category hint; ``one_yaw``: the fitter of "fit_1yaw"."""
     plain, hinted, viewed = [], [], []
     scene = objs[0]["scene"]
     for o in objs:
@@ -128,7 +144,8 @@ def fit_objects(fitter: Fitter, objs: List[dict], wrong_hint: bool = False) -> D
     for v in (("fit",) if wrong_hint else VARIANTS):
         fobjs = {"cameras": viewed, "scene_hint": hinted}.get(v, plain)
         t0 = time.perf_counter()
-        res = fitter.test_time_fit(fobjs, posed) if v != "network" else posed
+        fv = one_yaw if v == "fit_1yaw" else fitter
+        res = fv.test_time_fit(fobjs, posed) if v != "network" else posed
         out[v] = (fitter.assess(fobjs, res), time.perf_counter() - t0)
     return out
 
@@ -137,12 +154,14 @@ def run(args) -> Dict:
     torch.set_num_threads(args.threads)
     base = Fitter.from_files(config=FittingConfig(test_time_fit=TestTimeFitConfig()))
     db = base.database
+    one_yaw = Fitter(base.model, db, FittingConfig(test_time_fit=TestTimeFitConfig(quarter_turns=False,
+                                                                                   footprint_starts=False)))
     rows, calib = [], []
     for seed in range(args.first_seed, args.first_seed + args.rooms):
         objs = room_objects(seed)
         if not objs:
             continue
-        per_variant = fit_objects(base, objs)
+        per_variant = fit_objects(base, objs, one_yaw=one_yaw)
         wrong = fit_objects(base, objs, wrong_hint=True)["fit"][0]
         for i, o in enumerate(objs):
             norm = fit_normalization(o["truth"])
@@ -150,12 +169,14 @@ def run(args) -> Dict:
             order = symmetry_order(o["truth"], 0.02)
             row = {"room": seed, "instance": o["instance"], "category": o["category"], "family": o["family"],
                    "n_points": int(len(o["points"])), "poisson": poisson_e2(norm.apply(o["points"]), truth_n),
-                   "symmetry_order": order}
+                   "symmetry_order": order,
+                   "round": o["category"] == "table" and o["family"] in ROUND_FAMILIES}
             for v, (res, secs) in per_variant.items():
                 r = res[i]
                 row[v] = {"mesh": mesh_e2(db, r, truth_n, norm), "category": r.source_category or r.category,
                           "source": r.source_id, "confidence": r.confidence, "match": r.match,
                           "yaw_error": sym_error(yaw_of(r.world_from_object) - np.degrees(o["yaw"]), order),
+                          "yaw_diff": float(wrap_deg(yaw_of(r.world_from_object) - np.degrees(o["yaw"]))),
                           "seconds_per_object": secs / len(objs),
                           "features": {k: r.fit[k] for k in FEATURES}}
                 if v == "fit":
@@ -234,6 +255,24 @@ def report(data: Dict, cal: Dict, args, load0: float, load1: float) -> str:
                      f"{np.mean(np.asarray(yaw) <= 15):.0%} | {secs:.2f} |")
     lines += ["", f"Poisson surface of the scan points: median {_med(pois):.3f}, mean {np.nanmean(pois):.3f} "
               f"({sum(np.isfinite(pois))} reconstructions).", ""]
+    n_round = sum(r["round"] for r in rows)
+    cabinets = [r for r in rows if r["category"] == "cabinet"]
+    lines += ["## Yaw, measured fairly", "",
+              f"Round-topped tables (pedestal, tripod: yaw undefined) listed apart: {n_round} of {len(rows)} objects. "
+              "'fair' = the objects whose reported category is right and whose truth is not round. Cabinet flips: "
+              f"raw yaw error within 15° of 180°, over the {len(cabinets)} true cabinets.", "",
+              "| variant | all: median ° | all: within 15° | fair: objects | fair: median ° | fair: within 15° "
+              "| not round: median ° | not round: within 15° | cabinet 180° flips |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for v in VARIANTS:
+        yaw = np.array([r[v]["yaw_error"] for r in rows])
+        fair = np.array([r[v]["category"] == r["category"] and not r["round"] for r in rows], bool)
+        notround = np.array([not r["round"] for r in rows], bool)
+        flips = sum(abs(abs(r[v]["yaw_diff"]) - 180.0) <= 15.0 for r in cabinets)
+        lines.append(f"| {v} | {_med(yaw):.1f} | {np.mean(yaw <= 15):.0%} | {int(fair.sum())} | {_med(yaw[fair]):.1f} | "
+                     f"{np.mean(yaw[fair] <= 15) if fair.any() else float('nan'):.0%} | {_med(yaw[notround]):.1f} | "
+                     f"{np.mean(yaw[notround] <= 15):.0%} | {flips}/{len(cabinets)} ({flips / max(1, len(cabinets)):.0%}) |")
+    lines.append("")
     for v in VARIANTS[1:]:
         ratio = [r[v]["mesh"] / r["network"]["mesh"] for r in rows]
         lines.append(f"- {v}: per-object ratio to network, median {_med(ratio):.2f}; improved "

@@ -56,7 +56,8 @@ from scan2cad_jrd.models.faiss_index import FaissConfig, FaissIndex
 from scan2cad_jrd.models.inference import SourceEmbeddings, deform, retrieve
 from scan2cad_jrd.models.loading import LoadedModel, PreparedSources, load_model
 from scan2cad_jrd.models.test_time_fit import (FitProblem, TestTimeFitConfig, evaluate_shapes, fit_pairs,
-                                               hint_viewpoints, subsample_batch)
+                                               hint_viewpoints, prescreen, problem_rows, subsample_batch, take_rows,
+                                               yaw_starts)
 from scan2cad_jrd.structures import CandidateFit, ObjectResult
 from scan2cad_jrd.structures._checks import as_array
 
@@ -593,13 +594,20 @@ class Fitter:
 
     def test_time_fit(self, objects: Sequence[ObjectLike], results: Sequence[ObjectResult]) -> List[ObjectResult]:
         """Fit the pose and part boxes of each result's candidates (its source and runners-up, at
-        most ``config.test_time_fit.k``) to its object's scan, batched over objects and candidates
-        (:mod:`scan2cad_jrd.models.test_time_fit`; InputError when ``config.test_time_fit`` is
-        None), and keep the best-scoring candidate. Each result records every candidate's score
-        (``candidates``, best first; ``runners_up`` in the same order) and the fit figures
-        ``test_time_score``, ``test_time_steps``, ``test_time_yaw_deg``, ``test_time_shift``,
-        ``test_time_rank`` (the chosen candidate's retrieval rank, 0 = top-1) and the new
-        ``chamfer_scan_to_deformed``; its frame turns and moves with the fitted pose."""
+        most ``config.test_time_fit.k``) to its object's scan, batched over objects, candidates and
+        yaw starts (:mod:`scan2cad_jrd.models.test_time_fit`; InputError when
+        ``config.test_time_fit`` is None), and keep the best-scoring candidate. Each candidate starts
+        from every yaw of :func:`~scan2cad_jrd.models.test_time_fit.yaw_starts` (each a frame of its
+        own: the object re-canonicalised at that turn, the network's deformation towards it); a
+        pre-screen (:func:`~scan2cad_jrd.models.test_time_fit.prescreen`) keeps the best
+        ``starts_kept`` starts per candidate for the full fit, and the candidate keeps its best
+        fitted start. Each result records every candidate's score (``candidates``, best first;
+        ``runners_up`` in the same order) and the fit figures ``test_time_score``,
+        ``test_time_steps``, ``test_time_start_deg`` (the chosen start's turn of the points),
+        ``test_time_starts`` (starts tried), ``test_time_yaw_deg`` (the fit's own yaw change from
+        its start), ``test_time_shift``, ``test_time_rank`` (the chosen candidate's retrieval rank,
+        0 = top-1) and the new ``chamfer_scan_to_deformed``; its frame turns and moves with the
+        start and the fitted pose."""
         cfg = self.config.test_time_fit
         if cfg is None:
             raise InputError("test_time_fit needs config.test_time_fit (a TestTimeFitConfig)")
@@ -614,9 +622,25 @@ class Fitter:
             cand = [by_id[r.source_id]] + [by_id[u] for u in r.runners_up if u != r.source_id]
             cand = list(dict.fromkeys(cand))[:k]
             ids[t, :len(cand)] = cand
-        scene = object_scene(objs, [r.world_from_object for r in results], self.config.n_points, self.config.seed, cfg)
-        owner = np.repeat(np.arange(t_n), k)
-        flat = np.where(ids >= 0, ids, ids[:, :1]).reshape(-1)
+        # one entry (object, start) per yaw start, each in its own canonical frame
+        frames, ent_obj, ent_start, ent_yaw = [], [], [], []
+        for t, (o, r) in enumerate(zip(objs, results)):
+            w = np.asarray(r.world_from_object, np.float64)
+            starts = yaw_starts(o.canonical_points(w), cfg)
+            for h, yaw in enumerate(starts):
+                frames.append(w if h == 0 else canonicalize(o.points, np.linalg.inv(w), float(yaw)).world_from_canonical)
+                ent_obj.append(t)
+                ent_start.append(h)
+                ent_yaw.append(float(yaw))
+        ent_obj_a, ent_start_a = np.array(ent_obj, np.int64), np.array(ent_start, np.int64)
+        n_starts = np.bincount(ent_obj_a, minlength=t_n)
+        scene = object_scene([objs[t] for t in ent_obj], frames, self.config.n_points, self.config.seed, cfg)
+        e_n = len(frames)
+        owner = np.repeat(np.arange(e_n), k)  # pair → entry
+        cand_j = np.tile(np.arange(k), e_n)
+        obj_of = ent_obj_a[owner]
+        group = obj_of * k + cand_j  # pair → (object, candidate)
+        flat = np.where(ids >= 0, ids, ids[:, :1])[obj_of, cand_j]
         targets = torch.from_numpy(scene.targets[owner])
         net = deform(self.model.model, self.sources.index, targets, torch.from_numpy(flat))
         full = take_sources(self.sources.index.batch, flat, trim=True)
@@ -624,36 +648,57 @@ class Fitter:
         batch = subsample_batch(full, cfg.n_shape_samples, cfg.seed)
         problem = FitProblem(batch, targets, torch.from_numpy(owner), net.raw[:, :p] * self.model.alpha, scene.maps,
                              torch.from_numpy(scene.support_z))
-        out = fit_pairs(problem, cfg)
-        score = np.where(ids.reshape(-1) >= 0, out.score.numpy(), np.inf).reshape(t_n, k)
-        figs = evaluate_shapes(full, out.params, targets, problem.owner, scene.maps, problem.support_z, cfg,
+        rows = torch.arange(len(flat))
+        if e_n > t_n:
+            rows = prescreen(problem, torch.from_numpy(ent_start_a[owner]), torch.from_numpy(group), cfg)
+        out = fit_pairs(problem_rows(problem, rows), cfg)
+        rn = rows.numpy()
+        valid = ids.reshape(-1)[group[rn]] >= 0
+        score_r = np.where(valid, out.score.numpy(), np.inf)
+        figs = evaluate_shapes(take_rows(full, rows), out.params, targets.index_select(0, rows),
+                               problem.owner.index_select(0, rows), scene.maps, problem.support_z, cfg,
                                yaw=out.yaw, shift=out.shift)
-        size = self._candidate_size_d2(out.params.double().numpy(), flat, scene.metres[owner]).reshape(t_n, k)
-        rank_key = np.log(np.maximum(score, 1e-30)) + cfg.size_prior_weight * size / 2.0
+        size_r = self._candidate_size_d2(out.params.double().numpy(), flat[rn], scene.metres[owner[rn]])
+        key_r = np.log(np.maximum(score_r, 1e-30)) + cfg.size_prior_weight * size_r / 2.0
+        # each candidate's best fitted start (its row among the fitted ones)
+        order_r = np.lexsort((key_r, group[rn]))
+        first = np.r_[True, np.diff(group[rn][order_r]) != 0]
+        best_row = np.full(t_n * k, -1, np.int64)
+        best_row[group[rn][order_r][first]] = order_r[first]
+        score = np.where(best_row >= 0, score_r[np.maximum(best_row, 0)], np.inf).reshape(t_n, k)
+        rank_key = np.where(best_row >= 0, key_r[np.maximum(best_row, 0)], np.inf).reshape(t_n, k)
+        size = np.where(best_row >= 0, size_r[np.maximum(best_row, 0)], 0.0).reshape(t_n, k)
         results_out = []
         for t, (o, r) in enumerate(zip(objs, results)):
             order = [int(j) for j in np.argsort(rank_key[t], kind="stable") if np.isfinite(score[t, j])]
-            best = t * k + order[0]
-            src = int(flat[best])
+            best = int(best_row[t * k + order[0]])
+            src = int(flat[rn[best]])
+            entry = int(owner[rn[best]])
             motion = yaw_transform(float(out.yaw[best]), out.shift[best].double().numpy())
-            cands = [CandidateFit(self.sources.source_ids[int(flat[t * k + j])],
-                                  self.sources.categories[int(flat[t * k + j])], float(score[t, j]),
-                                  {"chamfer_scan_to_deformed": float(figs["chamfer"][t * k + j]),
-                                   "free_space": float(figs["free_space"][t * k + j]),
-                                   "violating_share": float(figs["violating_share"][t * k + j]),
-                                   "coverage@0.02": float(figs["coverage@0.02"][t * k + j]),
-                                   "size_d2": float(size[t, j]),
-                                   "retrieval_rank": float(j)}) for j in order]
+            cands = []
+            for j in order:
+                i = int(best_row[t * k + j])
+                cands.append(CandidateFit(self.sources.source_ids[int(ids[t, j])], self.sources.categories[int(ids[t, j])],
+                                          float(score[t, j]),
+                                          {"chamfer_scan_to_deformed": float(figs["chamfer"][i]),
+                                           "free_space": float(figs["free_space"][i]),
+                                           "violating_share": float(figs["violating_share"][i]),
+                                           "coverage@0.02": float(figs["coverage@0.02"][i]),
+                                           "size_d2": float(size[t, j]),
+                                           "retrieval_rank": float(j),
+                                           "start_deg": float(np.degrees(ent_yaw[int(owner[rn[i]])]))}))
             fit = dict(r.fit)
             fit.update({"chamfer_scan_to_deformed": float(figs["chamfer"][best]),
                         "test_time_score": float(score[t, order[0]]), "test_time_steps": float(out.steps[best]),
+                        "test_time_start_deg": float(np.degrees(ent_yaw[entry])),
+                        "test_time_starts": float(n_starts[t]),
                         "test_time_yaw_deg": float(np.degrees(float(out.yaw[best]))),
                         "test_time_shift": float(out.shift[best].norm()), "test_time_rank": float(order[0]),
-                        "test_time_hinted_views": float(scene.hinted[t])})
+                        "test_time_hinted_views": float(scene.hinted[entry])})
             results_out.append(ObjectResult(
                 source_id=self.sources.source_ids[src], category=self.sources.categories[src],
                 part_parameters=out.params[best, :int(self.sources.n_parts[src])].double().numpy(),
-                world_from_object=r.world_from_object @ motion, fit=fit,
+                world_from_object=frames[entry] @ motion, fit=fit,
                 runners_up=[c.source_id for c in cands[1:]], instance_id=o.instance, candidates=cands))
         return results_out
 

@@ -54,6 +54,7 @@ import torch
 
 from scan2cad_jrd.geometry.chamfer import nearest_neighbors
 from scan2cad_jrd.geometry.deform import deform_samples, params_from_raw
+from scan2cad_jrd.geometry.footprint import footprint_angle
 from scan2cad_jrd.geometry.free_space import DepthMapConfig, DepthMaps, free_space_violation
 from scan2cad_jrd.geometry.symmetry import reflect_points
 from scan2cad_jrd.structures.source_batch import SourceBatch
@@ -87,6 +88,18 @@ class TestTimeFitConfig:
     shape's size against its category's sources, :func:`~scan2cad_jrd.models.confidence.size_d2`), a
     Gaussian size likelihood beside the fit — without it a bin stretched to a cabinet's size beat the
     cabinets it fits almost as well; seed : the subsets.
+
+    Several yaw starts per candidate (:func:`yaw_starts`, :func:`prescreen`; the fit itself moves
+    the yaw only within ``±max_yaw_deg`` of its start): quarter_turns : start also from the given
+    frame's quarter turns (+90°, +180°, +270°); footprint_starts : start also from the orientation of
+    the footprint's minimum-area rectangle (:func:`~scan2cad_jrd.geometry.footprint.footprint_angle`
+    of the scan's XY points: the least-area rectangle, near-ties by the points on its sides) and its quarter turns, unless it lies within ``start_merge_deg`` of a
+    start already taken; starts_kept : starts per candidate that go on to the full fit after a
+    pre-screen of every (candidate, start) pair (the network-deformed source in the start's frame,
+    no optimisation, scored by the fit's score on ``n_fit_points`` scan points); start_margin : the
+    given frame's start is kept over another start unless the other's pre-screen score is lower by
+    more than this share (a tie between a box's front and back goes to the pose stage's choice).
+    With ``quarter_turns`` and ``footprint_starts`` off there is one start: the given frame.
     """
 
     __test__ = False  # not a pytest test class, whatever its name
@@ -115,6 +128,11 @@ class TestTimeFitConfig:
     hint_elevation_deg: float = 35.0
     hint_distance: float = 2.5
     size_prior_weight: float = 0.5
+    quarter_turns: bool = True
+    footprint_starts: bool = True
+    start_merge_deg: float = 5.0
+    starts_kept: int = 1
+    start_margin: float = 0.05
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -129,6 +147,8 @@ class TestTimeFitConfig:
                    self.tolerance, self.max_yaw_deg, self.max_shift, self.max_log_scale, self.support_gap)
         if not all(v >= 0 for v in weights):
             raise ValueError("weights, tolerance, pose bounds and support_gap must be >= 0")
+        if self.starts_kept < 1 or not 0 <= self.start_merge_deg < 45 or self.start_margin < 0:
+            raise ValueError("need starts_kept >= 1, 0 <= start_merge_deg < 45 and start_margin >= 0")
         if self.viewpoint_hint not in VIEWPOINT_HINTS:
             raise ValueError(f"viewpoint_hint must be one of {VIEWPOINT_HINTS}, got {self.viewpoint_hint!r}")
         if not -90 < self.hint_elevation_deg < 90:
@@ -310,7 +330,8 @@ def shape_terms(batch: SourceBatch, params: torch.Tensor, targets: torch.Tensor,
     return out
 
 
-def _rows(batch: SourceBatch, rows: torch.Tensor) -> SourceBatch:
+def take_rows(batch: SourceBatch, rows: torch.Tensor) -> SourceBatch:
+    """The sources ``rows`` (R,) int64 of ``batch`` (padding kept)."""
     return SourceBatch(**{k: None if v is None else v.index_select(0, rows) for k, v in batch.__dict__.items()})
 
 
@@ -318,7 +339,7 @@ def _terms(problem: FitProblem, raw: torch.Tensor, a: torch.Tensor, config: Test
            rows: torch.Tensor, matches: Optional[torch.Tensor] = None,
            partners: Optional[torch.Tensor] = None) -> Dict[str, torch.Tensor]:
     """The objective's terms (each (R,)) for the pairs ``rows``."""
-    batch = problem.batch if len(rows) == len(problem.batch) else _rows(problem.batch, rows)
+    batch = problem.batch if len(rows) == len(problem.batch) else take_rows(problem.batch, rows)
     out = shape_terms(batch, params_from_raw(batch, raw, 1.0), problem.targets.index_select(0, rows),
                       problem.owner.index_select(0, rows), problem.maps, problem.support_z, config, _pose(a, config),
                       matches, partners)
@@ -434,6 +455,58 @@ def fit_pairs(problem: FitProblem, config: TestTimeFitConfig = TestTimeFitConfig
                       {k: terms[k].double() for k in keep}, steps)
 
 
+def yaw_starts(points: np.ndarray, config: TestTimeFitConfig) -> np.ndarray:
+    """(H,) float64 the yaw starts (radians, the turn of the object's points about their XY box
+    centre, as :func:`~scan2cad_jrd.frontend.objects.canonicalize` takes it) of an object whose
+    points (K, 3) are in its given frame: 0 first, then (``quarter_turns``) π/2, π, 3π/2, then
+    (``footprint_starts``) the turn that lays the footprint's minimum-area rectangle along the axes
+    and its quarter turns, when it is more than ``start_merge_deg`` from every start already taken."""
+    starts = [0.0] + ([math.pi / 2, math.pi, 3 * math.pi / 2] if config.quarter_turns else [])
+    if config.footprint_starts:
+        # turning the points by -angle lays the rectangle's first side along +X
+        base = -footprint_angle(np.asarray(points, np.float64)[:, :2])
+        merge = math.radians(config.start_merge_deg)
+        for q in range(4):
+            a = base + q * math.pi / 2
+            gap = np.abs((np.asarray(starts) - a + math.pi) % (2 * math.pi) - math.pi)
+            if gap.min() > merge:
+                starts.append(a % (2 * math.pi))
+    return np.asarray(starts, np.float64)
+
+
+def prescreen(problem: FitProblem, start_index: torch.Tensor, group: torch.Tensor,
+              config: TestTimeFitConfig) -> torch.Tensor:
+    """(R,) int64 sorted rows of ``problem`` to fit fully: per ``group`` (B,) int64 (the pairs of
+    one candidate at its several starts), the ``starts_kept`` best by the score of the start's shape
+    (``init_raw``, no pose change, no optimisation; ``n_fit_points`` scan points), the row with
+    ``start_index`` (B,) 0 (the given frame) counted better by ``start_margin``."""
+    b = len(problem.batch)
+    if start_index.shape != (b,) or group.shape != (b,):
+        raise ValueError(f"start_index and group must have shape ({b},), got {tuple(start_index.shape)}, "
+                         f"{tuple(group.shape)}")
+    if b == 0:
+        return torch.zeros(0, dtype=torch.int64)
+    sub = problem.targets.index_select(1, _subset(problem.targets.shape[1], config.n_fit_points, config.seed))
+    with torch.no_grad():
+        t = shape_terms(problem.batch, params_from_raw(problem.batch, problem.init_raw, 1.0), sub, problem.owner,
+                        problem.maps, problem.support_z, config)
+        key = _score(t, config).double()
+    key = torch.where(start_index == 0, key / (1.0 + config.start_margin), key)
+    # rank within each group: sort by (group, key), then the position inside the group
+    order = np.lexsort((key.numpy(), group.numpy()))
+    g = group.numpy()[order]
+    first = np.r_[0, np.flatnonzero(np.diff(g)) + 1]
+    pos = np.arange(b) - np.repeat(first, np.diff(np.r_[first, b]))
+    return torch.from_numpy(np.sort(order[pos < config.starts_kept]).astype(np.int64))
+
+
+def problem_rows(problem: FitProblem, rows: torch.Tensor) -> FitProblem:
+    """The sub-problem of pairs ``rows`` (R,) int64 (the objects, their maps and support stay)."""
+    return problem._replace(batch=take_rows(problem.batch, rows), targets=problem.targets.index_select(0, rows),
+                            owner=problem.owner.index_select(0, rows), init_raw=problem.init_raw.index_select(0, rows))
+
+
 __all__ = ["VIEWPOINT_HINTS", "TestTimeFitConfig", "FitProblem", "FitOutcome", "rotation_z_torch", "subsample_batch",
            "hint_viewpoints", "scene_viewpoint",
-           "symmetry_partners", "shape_terms", "evaluate_shapes", "fit_pairs"]
+           "symmetry_partners", "shape_terms", "evaluate_shapes", "fit_pairs", "take_rows", "yaw_starts", "prescreen",
+           "problem_rows"]

@@ -9,6 +9,7 @@ for the true shape and low for a bulky one that fills the seen free space at an 
 the logistic calibration recovers known weights."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -21,8 +22,9 @@ from scan2cad_jrd.geometry.deform import deform_samples, params_from_raw
 from scan2cad_jrd.geometry.free_space import DepthMapConfig, build_depth_maps, free_space_violation
 from scan2cad_jrd.models.confidence import (FEATURES, ConfidenceConfig, category_sizes, confidence, fit_logistic,
                                             scan_size_warning, size_d2, verdict)
-from scan2cad_jrd.models.test_time_fit import (FitProblem, TestTimeFitConfig, evaluate_shapes, fit_pairs,
-                                               rotation_z_torch, scene_viewpoint)
+from scan2cad_jrd.frontend.objects import canonicalize
+from scan2cad_jrd.models.test_time_fit import (FitProblem, TestTimeFitConfig, evaluate_shapes, fit_pairs, prescreen,
+                                               problem_rows, rotation_z_torch, scene_viewpoint, yaw_starts)
 from scan2cad_jrd.structures.source_batch import collate_sources
 from scan2cad_jrd.training.sampling import box_source_geometry
 
@@ -197,3 +199,63 @@ def test_config_rejects_bad_values():
             TestTimeFitConfig(**bad)
     with pytest.raises(ValueError):
         ConfidenceConfig(weights=(1.0, 2.0))
+
+
+def cabinet_with_back(n_samples: int = 1024, sample_seed: int = 0):
+    """A box-like 2-part source: a body (0.6 x 0.3 x 0.4) and a taller back board on its +Y side
+    (no half-turn symmetry), scaled to a unit bounding-box diagonal about its bbox centre."""
+    c = np.array([[0.0, 0.0, 0.0], [0.0, 0.17, 0.0]])
+    h = np.array([[0.3, 0.15, 0.2], [0.3, 0.02, 0.3]])
+    lo, hi = (c - h).min(0), (c + h).max(0)
+    c, h = (c - (lo + hi) / 2) / np.linalg.norm(hi - lo), h / np.linalg.norm(hi - lo)
+    return box_source_geometry(c, h, n_samples, np.random.default_rng(sample_seed))
+
+
+def _multi_start_yaw(scan: np.ndarray, cfg: TestTimeFitConfig) -> float:
+    """Degrees: the turn of the shape that the fit finds for ``scan`` (K, 3) canonical, with the
+    starts of ``cfg``: every start's frame (the scan turned by the start about its box centre and
+    re-canonicalised, as the Fitter does), the pre-screen, the full fit of the kept starts, the best."""
+    geom = cabinet_with_back()
+    starts = yaw_starts(scan, cfg)
+    frames = [canonicalize(scan, None, float(a)) for a in starts]
+    targets = torch.tensor(np.stack([f.points_canonical for f in frames]), dtype=torch.float32)
+    h = len(starts)
+    batch = collate_sources([geom] * h)
+    problem = FitProblem(batch, targets, torch.arange(h), torch.zeros((h, 2, 6)), None, torch.full((h,), float("nan")))
+    rows = prescreen(problem, torch.arange(h), torch.zeros(h, dtype=torch.int64), cfg)
+    out = fit_pairs(problem_rows(problem, rows), cfg)
+    best = int(torch.argmin(out.score))
+    row = int(rows[best])
+    # the scan turned by the start then matches the shape turned by the fitted yaw (sizes: the frame's scale)
+    return float((math.degrees(float(out.yaw[best]) - float(starts[row])) + 180.0) % 360.0 - 180.0)
+
+
+@pytest.mark.parametrize("turn_deg", [90.0, 180.0, -90.0, 97.0, 174.0])
+def test_multi_start_fits_a_turned_box_back_to_its_yaw_and_one_start_does_not(turn_deg):
+    """Known answer: a box-like scan turned by ``turn_deg`` from its source's pose is fitted back to
+    that turn within 2° from the quarter-turn and footprint starts (the fit alone moves ±20°)."""
+    scan_geom = cabinet_with_back(n_samples=2048, sample_seed=5)
+    pts = scan_geom.samples.astype(np.float64)
+    a = math.radians(turn_deg)
+    rot = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    scan = canonicalize(pts @ rot.T).points_canonical
+    cfg = _plain(steps=80, patience=20)
+    multi = _multi_start_yaw(scan, cfg)
+    assert abs((multi - turn_deg + 180.0) % 360.0 - 180.0) < 2.0
+    single = _multi_start_yaw(scan, dataclasses.replace(cfg, quarter_turns=False, footprint_starts=False))
+    assert abs((single - turn_deg + 180.0) % 360.0 - 180.0) > 45.0
+
+
+def test_yaw_starts_are_the_quarter_turns_and_the_footprint_turns_deduplicated():
+    rng = np.random.default_rng(3)
+    xy = rng.uniform([-0.4, -0.15], [0.4, 0.15], (500, 2))
+    a = math.radians(30.0)
+    xy = xy @ np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]).T
+    pts = np.c_[xy, rng.uniform(0, 0.3, 500)]
+    starts = np.degrees(yaw_starts(pts, TestTimeFitConfig()))
+    np.testing.assert_allclose(starts[:4], [0, 90, 180, 270], atol=1e-9)
+    assert len(starts) == 8
+    np.testing.assert_allclose(np.sort(starts[4:]), [60, 150, 240, 330], atol=1.0)  # turning by -30° (+ k 90°) aligns it
+    aligned = np.c_[rng.uniform([-0.4, -0.15], [0.4, 0.15], (500, 2)), np.zeros(500)]
+    assert len(yaw_starts(aligned, TestTimeFitConfig())) == 4  # its footprint turn is one of the quarter turns
+    assert len(yaw_starts(pts, TestTimeFitConfig(quarter_turns=False, footprint_starts=False))) == 1
