@@ -600,8 +600,8 @@ class Fitter:
         from every yaw of :func:`~scan2cad_jrd.models.test_time_fit.yaw_starts` (each a frame of its
         own: the object re-canonicalised at that turn, the network's deformation towards it); a
         pre-screen (:func:`~scan2cad_jrd.models.test_time_fit.prescreen`) keeps the best
-        ``starts_kept`` starts per candidate for the full fit, and the candidate keeps its best
-        fitted start. Each result records every candidate's score (``candidates``, best first;
+        ``starts_kept`` starts per candidate for the full fit (by the score and the size prior of
+        the rank key), and the candidate keeps its best fitted start. Each result records every candidate's score (``candidates``, best first;
         ``runners_up`` in the same order) and the fit figures ``test_time_score``,
         ``test_time_steps``, ``test_time_start_deg`` (the chosen start's turn of the points),
         ``test_time_starts`` (starts tried), ``test_time_yaw_deg`` (the fit's own yaw change from
@@ -642,7 +642,8 @@ class Fitter:
         group = obj_of * k + cand_j  # pair → (object, candidate)
         flat = np.where(ids >= 0, ids, ids[:, :1])[obj_of, cand_j]
         targets = torch.from_numpy(scene.targets[owner])
-        net = deform(self.model.model, self.sources.index, targets, torch.from_numpy(flat))
+        net = deform(self.model.model, self.sources.index, scene.targets, torch.from_numpy(flat),
+                     owner=torch.from_numpy(owner))
         full = take_sources(self.sources.index.batch, flat, trim=True)
         p = full.max_parts
         batch = subsample_batch(full, cfg.n_shape_samples, cfg.seed)
@@ -650,7 +651,9 @@ class Fitter:
                              torch.from_numpy(scene.support_z))
         rows = torch.arange(len(flat))
         if e_n > t_n:
-            rows = prescreen(problem, torch.from_numpy(ent_start_a[owner]), torch.from_numpy(group), cfg)
+            size0 = self._candidate_size_d2(net.params[:, :p].double().numpy(), flat, scene.metres[owner])
+            rows = prescreen(problem, torch.from_numpy(ent_start_a[owner]), torch.from_numpy(group), cfg,
+                             cfg.size_prior_weight * size0 / 2.0)
         out = fit_pairs(problem_rows(problem, rows), cfg)
         rn = rows.numpy()
         valid = ids.reshape(-1)[group[rn]] >= 0

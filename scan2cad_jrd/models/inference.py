@@ -33,6 +33,9 @@ NETWORK_CHUNK_POINTS = 4096
 IMAGE_CHUNK = 16
 
 
+DECODE_CHUNK = 256  # pairs per decoding pass of already encoded targets (:func:`deform` with owner)
+
+
 def network_chunk(inputs, chunk: Optional[int] = None) -> int:
     """Clouds per forward pass for ``inputs`` ((B, N, 3) points: ``NETWORK_CHUNK_POINTS // N``, at
     least 1; anything else, e.g. images: ``IMAGE_CHUNK``), or ``chunk`` when given."""
@@ -268,17 +271,30 @@ def _exact_where_short(emb: torch.Tensor, index: SourceIndex, k: int, allowed, h
 
 @torch.no_grad()
 def deform(model, index: SourceIndex, targets: torch.Tensor, source_ids: torch.Tensor,
-           chunk: Optional[int] = None) -> Deformed:
+           chunk: Optional[int] = None, owner: Optional[torch.Tensor] = None) -> Deformed:
     """Deform source ``source_ids[t]`` towards target ``t`` (T pairs). targets : (T, N, 3) (an image
-    model: (T, H, W, 3) uint8 images)."""
+    model: (T, H, W, 3) uint8 images). ``owner`` (B,) int64: B pairs instead, source
+    ``source_ids[b]`` towards target ``owner[b]`` of E targets, each target encoded once (several
+    sources towards one target cost one encoding)."""
     targets = target_tensor(model, targets, index.device)
     source_ids = torch.as_tensor(source_ids, dtype=torch.int64, device=index.device)
     chunk = network_chunk(targets, chunk)
+    codes = None
+    if owner is not None:
+        owner = torch.as_tensor(owner, dtype=torch.int64, device=index.device)
+        if owner.shape != source_ids.shape or (len(owner) and (int(owner.min()) < 0 or int(owner.max()) >= len(targets))):
+            raise ValueError(f"owner must have shape {tuple(source_ids.shape)} and index the {len(targets)} targets")
+        codes = torch.cat([model.deformation.encode_target(targets[i:i + chunk]) for i in range(0, len(targets), chunk)]) \
+            if len(targets) else torch.zeros((0, 0))
     out_p, out_r, out_d = [], [], []
-    for i in range(0, len(targets), chunk):
-        ids = source_ids[i:i + chunk]
+    step = chunk if codes is None else max(chunk, DECODE_CHUNK)  # decoding alone holds no target clouds
+    for i in range(0, len(source_ids), step):
+        ids = source_ids[i:i + step]
         sub = take_sources(index.batch, ids, trim=False)
-        o = model.deformation(targets[i:i + chunk], ids, sub)
+        if codes is None:
+            o = model.deformation(targets[i:i + chunk], ids, sub)
+        else:
+            o = model.deformation.decode(codes.index_select(0, owner[i:i + step]), ids, sub)
         out_p.append(o.params)
         out_r.append(o.raw)
         out_d.append(o.deformed)

@@ -475,11 +475,13 @@ def yaw_starts(points: np.ndarray, config: TestTimeFitConfig) -> np.ndarray:
 
 
 def prescreen(problem: FitProblem, start_index: torch.Tensor, group: torch.Tensor,
-              config: TestTimeFitConfig) -> torch.Tensor:
+              config: TestTimeFitConfig, prior: Optional[np.ndarray] = None) -> torch.Tensor:
     """(R,) int64 sorted rows of ``problem`` to fit fully: per ``group`` (B,) int64 (the pairs of
-    one candidate at its several starts), the ``starts_kept`` best by the score of the start's shape
-    (``init_raw``, no pose change, no optimisation; ``n_fit_points`` scan points), the row with
-    ``start_index`` (B,) 0 (the given frame) counted better by ``start_margin``."""
+    one candidate at its several starts), the ``starts_kept`` best by ``log(score) + prior`` — the
+    score of the start's shape (``init_raw``, no pose change, no optimisation; ``n_fit_points`` scan
+    points), ``prior`` (B,) float64 e.g. the size prior of the rank key (None: 0) —, the row with
+    ``start_index`` (B,) 0 (the given frame) counted better by ``start_margin`` (its score divided
+    by ``1 + start_margin``)."""
     b = len(problem.batch)
     if start_index.shape != (b,) or group.shape != (b,):
         raise ValueError(f"start_index and group must have shape ({b},), got {tuple(start_index.shape)}, "
@@ -490,10 +492,12 @@ def prescreen(problem: FitProblem, start_index: torch.Tensor, group: torch.Tenso
     with torch.no_grad():
         t = shape_terms(problem.batch, params_from_raw(problem.batch, problem.init_raw, 1.0), sub, problem.owner,
                         problem.maps, problem.support_z, config)
-        key = _score(t, config).double()
-    key = torch.where(start_index == 0, key / (1.0 + config.start_margin), key)
+        key = np.log(np.maximum(_score(t, config).double().numpy(), 1e-30))
+    if prior is not None:
+        key = key + np.asarray(prior, np.float64)
+    key = np.where(start_index.numpy() == 0, key - math.log1p(config.start_margin), key)
     # rank within each group: sort by (group, key), then the position inside the group
-    order = np.lexsort((key.numpy(), group.numpy()))
+    order = np.lexsort((key, group.numpy()))
     g = group.numpy()[order]
     first = np.r_[0, np.flatnonzero(np.diff(g)) + 1]
     pos = np.arange(b) - np.repeat(first, np.diff(np.r_[first, b]))

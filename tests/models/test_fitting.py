@@ -496,3 +496,13 @@ def test_network_chunks_follow_the_point_budget_and_do_not_change_results(small,
         d = deform(loaded.model, prep.index, targets, ids, chunk=chunk)
         torch.testing.assert_close(d.deformed, ref_d.deformed, rtol=1e-5, atol=1e-6)
         torch.testing.assert_close(d.params, ref_d.params, rtol=1e-5, atol=1e-6)
+    # several sources towards one target: each target encoded once gives the pairs' own results
+    owner = torch.arange(3 * len(targets)) % len(targets)
+    many = (torch.arange(3 * len(targets)) * 7) % len(prep.source_ids)
+    ref_o = deform(loaded.model, prep.index, targets[owner], many, chunk=1)
+    for chunk in (1, None):
+        d = deform(loaded.model, prep.index, targets, many, chunk=chunk, owner=owner)
+        torch.testing.assert_close(d.deformed, ref_o.deformed, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(d.raw, ref_o.raw, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="owner"):
+        deform(loaded.model, prep.index, targets, many, owner=owner + len(targets))
