@@ -19,6 +19,8 @@ gravity frame of the room (Z up, floor at 0, metres). Each object is fitted by t
 * **fit** — the pipeline's default now: the same with the default yaw starts (the pose stage's yaw,
   its quarter turns and the footprint's minimum-area-rectangle orientation with its quarter turns,
   pre-screened, the best start per candidate fitted);
+* **fit_cats** — "fit" with ``TestTimeFitConfig(category_candidates=True)``: the nearest source of
+  every category the 5 candidates lack joins the pre-screen, the best 5 are fitted;
 * **scene_hint** — the same with the viewpoint hint for room scans (``scene_viewpoint``: 1.5 m above
   the centre of the bounding box of the scan's object points; the refine stage's ``viewpoint_hint``);
 * **cameras** — the same with the scanner's true camera positions and the view of every point.
@@ -73,7 +75,7 @@ from scan2cad_jrd.geometry.poisson import PoissonConfig, poisson_samples
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "test_time_fit.md"
-VARIANTS = ("network", "fit_1yaw", "fit", "scene_hint", "cameras")
+VARIANTS = ("network", "fit_1yaw", "fit", "fit_cats", "scene_hint", "cameras")
 N_SAMPLES = 4096
 RIDGE = 1.0  # the logistic fit's ridge: with ~80 fits and correlated features a weak one gave a
 # free-space weight of the wrong sign
@@ -124,9 +126,10 @@ def yaw_of(m: np.ndarray) -> float:
 
 
 def fit_objects(fitter: Fitter, objs: List[dict], wrong_hint: bool = False,
-                one_yaw: Fitter = None) -> Dict[str, tuple]:
+                one_yaw: Fitter = None, cats: Fitter = None) -> Dict[str, tuple]:
     """variant → (results, test-time fit seconds) of ``objs`` (one room); ``wrong_hint``: only the
-    "fit" variant, each object with a wrong category hint; ``one_yaw``: the fitter of "fit_1yaw"."""
+    "fit" variant, each object with a wrong category hint; ``one_yaw``, ``cats``: the fitters of
+    "fit_1yaw" and "fit_cats"."""
     plain, hinted, viewed = [], [], []
     scene = objs[0]["scene"]
     for o in objs:
@@ -144,7 +147,7 @@ def fit_objects(fitter: Fitter, objs: List[dict], wrong_hint: bool = False,
     for v in (("fit",) if wrong_hint else VARIANTS):
         fobjs = {"cameras": viewed, "scene_hint": hinted}.get(v, plain)
         t0 = time.perf_counter()
-        fv = one_yaw if v == "fit_1yaw" else fitter
+        fv = {"fit_1yaw": one_yaw, "fit_cats": cats}.get(v, fitter)
         res = fv.test_time_fit(fobjs, posed) if v != "network" else posed
         out[v] = (fitter.assess(fobjs, res), time.perf_counter() - t0)
     return out
@@ -156,12 +159,13 @@ def run(args) -> Dict:
     db = base.database
     one_yaw = Fitter(base.model, db, FittingConfig(test_time_fit=TestTimeFitConfig(quarter_turns=False,
                                                                                    footprint_starts=False)))
+    cats = Fitter(base.model, db, FittingConfig(test_time_fit=TestTimeFitConfig(category_candidates=True)))
     rows, calib = [], []
     for seed in range(args.first_seed, args.first_seed + args.rooms):
         objs = room_objects(seed)
         if not objs:
             continue
-        per_variant = fit_objects(base, objs, one_yaw=one_yaw)
+        per_variant = fit_objects(base, objs, one_yaw=one_yaw, cats=cats)
         wrong = fit_objects(base, objs, wrong_hint=True)["fit"][0]
         for i, o in enumerate(objs):
             norm = fit_normalization(o["truth"])

@@ -55,9 +55,9 @@ from scan2cad_jrd.models.confidence import (CategorySizes, ConfidenceConfig, cat
 from scan2cad_jrd.models.faiss_index import FaissConfig, FaissIndex
 from scan2cad_jrd.models.inference import SourceEmbeddings, deform, retrieve
 from scan2cad_jrd.models.loading import LoadedModel, PreparedSources, load_model
-from scan2cad_jrd.models.test_time_fit import (FitProblem, TestTimeFitConfig, evaluate_shapes, fit_pairs,
-                                               hint_viewpoints, prescreen, problem_rows, subsample_batch, take_rows,
-                                               yaw_starts)
+from scan2cad_jrd.models.test_time_fit import (FitProblem, TestTimeFitConfig, best_in_groups, evaluate_shapes,
+                                               fit_pairs, hint_viewpoints, prescreen, problem_rows, subsample_batch,
+                                               take_rows, yaw_starts)
 from scan2cad_jrd.structures import CandidateFit, ObjectResult
 from scan2cad_jrd.structures._checks import as_array
 
@@ -622,6 +622,9 @@ class Fitter:
             cand = [by_id[r.source_id]] + [by_id[u] for u in r.runners_up if u != r.source_id]
             cand = list(dict.fromkeys(cand))[:k]
             ids[t, :len(cand)] = cand
+        if cfg.category_candidates:
+            ids = np.concatenate([ids, self._category_extras(objs, results, ids)], 1)
+        k = ids.shape[1]
         # one entry (object, start) per yaw start, each in its own canonical frame
         frames, ent_obj, ent_start, ent_yaw = [], [], [], []
         for t, (o, r) in enumerate(zip(objs, results)):
@@ -652,8 +655,14 @@ class Fitter:
         rows = torch.arange(len(flat))
         if e_n > t_n:
             size0 = self._candidate_size_d2(net.params[:, :p].double().numpy(), flat, scene.metres[owner])
-            rows = prescreen(problem, torch.from_numpy(ent_start_a[owner]), torch.from_numpy(group), cfg,
-                             cfg.size_prior_weight * size0 / 2.0)
+            prior = np.where(ids.reshape(-1)[group] >= 0, cfg.size_prior_weight * size0 / 2.0, np.inf)
+            rows, key = prescreen(problem, torch.from_numpy(ent_start_a[owner]), torch.from_numpy(group), cfg, prior)
+            if k > cfg.k:  # category candidates: the cfg.k best candidates (by their best start) go on
+                rn0 = rows.numpy()
+                best_start = best_in_groups(key[rn0], group[rn0], 1)
+                chosen = rn0[best_start][best_in_groups(key[rn0][best_start], obj_of[rn0][best_start], cfg.k)]
+                keep_groups = np.isin(group[rn0], group[chosen])
+                rows = torch.from_numpy(rn0[keep_groups])
         out = fit_pairs(problem_rows(problem, rows), cfg)
         rn = rows.numpy()
         valid = ids.reshape(-1)[group[rn]] >= 0
@@ -704,6 +713,26 @@ class Fitter:
                 world_from_object=frames[entry] @ motion, fit=fit,
                 runners_up=[c.source_id for c in cands[1:]], instance_id=o.instance, candidates=cands))
         return results_out
+
+    def _category_extras(self, objs: Sequence[FitObject], results: Sequence[ObjectResult],
+                         ids: np.ndarray) -> np.ndarray:
+        """(T, C) int64 per object, the nearest source (in its result's frame) of each of the
+        database's C categories that none of its candidates ``ids`` (T, k) has (-1: it has one, or
+        the object's retrieval is restricted by a category hint)."""
+        cats = sorted(set(self.sources.categories))
+        cat_arr = np.array(self.sources.categories)
+        t_n, c_n = len(objs), len(cats)
+        canon = [o.canonical_points(r.world_from_object) for o, r in zip(objs, results)]
+        targets = self._targets(canon, objs)
+        per_cat = np.stack([cat_arr == c for c in cats])  # (C, N_sources)
+        got, _ = retrieve_top(self.model, self.sources, np.repeat(targets, c_n, axis=0), 1, np.tile(per_cat, (t_n, 1)))
+        extra = got[:, 0].reshape(t_n, c_n).copy()
+        present = np.array([[c in {cat_arr[j] for j in row if j >= 0} for c in cats] for row in ids])
+        extra[present] = -1
+        hinted = self._allowed([o.category for o in objs])
+        if hinted is not None:
+            extra[~hinted.all(1)] = -1
+        return extra
 
     def assess(self, objects: Sequence[ObjectLike], results: Sequence[ObjectResult]) -> List[ObjectResult]:
         """Each result with its confidence and match (``config.confidence``; InputError when None):

@@ -100,6 +100,11 @@ class TestTimeFitConfig:
     given frame's start is kept over another start unless the other's pre-screen score is lower by
     more than this share (a tie between a box's front and back goes to the pose stage's choice).
     With ``quarter_turns`` and ``footprint_starts`` off there is one start: the given frame.
+    category_candidates : besides the k candidates, the nearest source (retrieval distance, in the
+    given frame) of each database category none of them has joins the pre-screen, and the full fit
+    takes the ``k`` candidates with the best pre-screen keys (each at its best starts), so the fit
+    and the size prior can choose a category the retrieval ranked low (an object whose retrieval
+    was restricted by a category hint gets none).
     """
 
     __test__ = False  # not a pytest test class, whatever its name
@@ -133,6 +138,7 @@ class TestTimeFitConfig:
     start_merge_deg: float = 5.0
     starts_kept: int = 1
     start_margin: float = 0.05
+    category_candidates: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -474,20 +480,36 @@ def yaw_starts(points: np.ndarray, config: TestTimeFitConfig) -> np.ndarray:
     return np.asarray(starts, np.float64)
 
 
-def prescreen(problem: FitProblem, start_index: torch.Tensor, group: torch.Tensor,
-              config: TestTimeFitConfig, prior: Optional[np.ndarray] = None) -> torch.Tensor:
-    """(R,) int64 sorted rows of ``problem`` to fit fully: per ``group`` (B,) int64 (the pairs of
-    one candidate at its several starts), the ``starts_kept`` best by ``log(score) + prior`` — the
-    score of the start's shape (``init_raw``, no pose change, no optimisation; ``n_fit_points`` scan
-    points), ``prior`` (B,) float64 e.g. the size prior of the rank key (None: 0) —, the row with
-    ``start_index`` (B,) 0 (the given frame) counted better by ``start_margin`` (its score divided
-    by ``1 + start_margin``)."""
+def best_in_groups(key: np.ndarray, group: np.ndarray, n: int) -> np.ndarray:
+    """(R,) int64 sorted indices: the ``n`` lowest ``key`` (B,) of every ``group`` (B,) int64 (ties
+    to the lower index; a non-finite key is never kept)."""
+    key, group = np.asarray(key, np.float64), np.asarray(group, np.int64)
+    b = len(key)
+    if b == 0:
+        return np.zeros(0, np.int64)
+    order = np.lexsort((np.arange(b), key, group))
+    g = group[order]
+    first = np.r_[0, np.flatnonzero(np.diff(g)) + 1]
+    pos = np.arange(b) - np.repeat(first, np.diff(np.r_[first, b]))
+    keep = order[(pos < n) & np.isfinite(key[order])]
+    return np.sort(keep).astype(np.int64)
+
+
+def prescreen(problem: FitProblem, start_index: torch.Tensor, group: torch.Tensor, config: TestTimeFitConfig,
+              prior: Optional[np.ndarray] = None):
+    """``(rows (R,) int64 sorted, key (B,) float64)``: the rows of ``problem`` to fit fully — per
+    ``group`` (B,) int64 (the pairs of one candidate at its several starts) the ``starts_kept`` best
+    (:func:`best_in_groups`) — and every pair's pre-screen key ``log(score) + prior``: the score of
+    the start's shape (``init_raw``, no pose change, no optimisation; ``n_fit_points`` scan points),
+    ``prior`` (B,) float64 e.g. the size prior of the rank key (None: 0; inf: never kept), the row
+    with ``start_index`` (B,) 0 (the given frame) counted better by ``start_margin`` (its score
+    divided by ``1 + start_margin``)."""
     b = len(problem.batch)
     if start_index.shape != (b,) or group.shape != (b,):
         raise ValueError(f"start_index and group must have shape ({b},), got {tuple(start_index.shape)}, "
                          f"{tuple(group.shape)}")
     if b == 0:
-        return torch.zeros(0, dtype=torch.int64)
+        return torch.zeros(0, dtype=torch.int64), np.zeros(0)
     sub = problem.targets.index_select(1, _subset(problem.targets.shape[1], config.n_fit_points, config.seed))
     with torch.no_grad():
         t = shape_terms(problem.batch, params_from_raw(problem.batch, problem.init_raw, 1.0), sub, problem.owner,
@@ -496,12 +518,7 @@ def prescreen(problem: FitProblem, start_index: torch.Tensor, group: torch.Tenso
     if prior is not None:
         key = key + np.asarray(prior, np.float64)
     key = np.where(start_index.numpy() == 0, key - math.log1p(config.start_margin), key)
-    # rank within each group: sort by (group, key), then the position inside the group
-    order = np.lexsort((key, group.numpy()))
-    g = group.numpy()[order]
-    first = np.r_[0, np.flatnonzero(np.diff(g)) + 1]
-    pos = np.arange(b) - np.repeat(first, np.diff(np.r_[first, b]))
-    return torch.from_numpy(np.sort(order[pos < config.starts_kept]).astype(np.int64))
+    return torch.from_numpy(best_in_groups(key, group.numpy(), config.starts_kept)), key
 
 
 def problem_rows(problem: FitProblem, rows: torch.Tensor) -> FitProblem:
@@ -512,5 +529,5 @@ def problem_rows(problem: FitProblem, rows: torch.Tensor) -> FitProblem:
 
 __all__ = ["VIEWPOINT_HINTS", "TestTimeFitConfig", "FitProblem", "FitOutcome", "rotation_z_torch", "subsample_batch",
            "hint_viewpoints", "scene_viewpoint",
-           "symmetry_partners", "shape_terms", "evaluate_shapes", "fit_pairs", "take_rows", "yaw_starts", "prescreen",
+           "symmetry_partners", "shape_terms", "evaluate_shapes", "fit_pairs", "take_rows", "yaw_starts", "best_in_groups", "prescreen",
            "problem_rows"]

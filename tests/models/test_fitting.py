@@ -506,3 +506,32 @@ def test_network_chunks_follow_the_point_budget_and_do_not_change_results(small,
         torch.testing.assert_close(d.raw, ref_o.raw, rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="owner"):
         deform(loaded.model, prep.index, targets, many, owner=owner + len(targets))
+
+
+def test_category_candidates_are_the_nearest_source_of_each_missing_category(small, scans):
+    """With ``category_candidates``, each object's pre-screen also holds the nearest source of every
+    category its candidates lack (checked against a retrieval restricted to that one category); the
+    full fit still keeps k candidates, and a category hint adds none."""
+    path, db = small
+    cfg = FittingConfig(k=2, n_points=256, category_diverse=False,
+                        test_time_fit=TestTimeFitConfig(k=2, steps=6, n_fit_points=128, category_candidates=True))
+    fitter = Fitter(load_model(path), db, cfg)
+    objs = [FitObject.from_points(p, np.eye(4), instance=i) for i, p in enumerate(scans)]
+    posed = fitter.pose(objs)
+    ids = np.array([[fitter.sources.by_id[r.source_id], fitter.sources.by_id[r.runners_up[0]]] for r in posed])
+    extra = fitter._category_extras(objs, posed, ids)
+    cats = sorted(set(fitter.sources.categories))
+    cat_arr = np.array(fitter.sources.categories)
+    for t, (o, r) in enumerate(zip(objs, posed)):
+        target = object_targets([o.canonical_points(r.world_from_object)], [o.instance], cfg.n_points, cfg.seed)
+        have = {cat_arr[j] for j in ids[t]}
+        for c, e in zip(cats, extra[t]):
+            if c in have:
+                assert e == -1
+            else:
+                ref, _ = retrieve_top(fitter.model, fitter.sources, target, 1, (cat_arr == c)[None])
+                assert e == ref[0, 0] and cat_arr[e] == c
+    out = fitter.test_time_fit(objs, posed)
+    assert all(len(r.candidates) == 2 for r in out)
+    hinted = [FitObject.from_points(p, np.eye(4), instance=i, category="chair") for i, p in enumerate(scans)]
+    assert (fitter._category_extras(hinted, posed, ids) == -1).all()

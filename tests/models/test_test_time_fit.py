@@ -23,7 +23,7 @@ from scan2cad_jrd.geometry.free_space import DepthMapConfig, build_depth_maps, f
 from scan2cad_jrd.models.confidence import (FEATURES, ConfidenceConfig, category_sizes, confidence, fit_logistic,
                                             scan_size_warning, size_d2, verdict)
 from scan2cad_jrd.frontend.objects import canonicalize
-from scan2cad_jrd.models.test_time_fit import (FitProblem, TestTimeFitConfig, evaluate_shapes, fit_pairs, prescreen,
+from scan2cad_jrd.models.test_time_fit import (FitProblem, TestTimeFitConfig, evaluate_shapes, best_in_groups, fit_pairs, prescreen,
                                                problem_rows, rotation_z_torch, scene_viewpoint, yaw_starts)
 from scan2cad_jrd.structures.source_batch import collate_sources
 from scan2cad_jrd.training.sampling import box_source_geometry
@@ -222,7 +222,7 @@ def _multi_start_yaw(scan: np.ndarray, cfg: TestTimeFitConfig) -> float:
     h = len(starts)
     batch = collate_sources([geom] * h)
     problem = FitProblem(batch, targets, torch.arange(h), torch.zeros((h, 2, 6)), None, torch.full((h,), float("nan")))
-    rows = prescreen(problem, torch.arange(h), torch.zeros(h, dtype=torch.int64), cfg)
+    rows, _ = prescreen(problem, torch.arange(h), torch.zeros(h, dtype=torch.int64), cfg)
     out = fit_pairs(problem_rows(problem, rows), cfg)
     best = int(torch.argmin(out.score))
     row = int(rows[best])
@@ -259,3 +259,11 @@ def test_yaw_starts_are_the_quarter_turns_and_the_footprint_turns_deduplicated()
     aligned = np.c_[rng.uniform([-0.4, -0.15], [0.4, 0.15], (500, 2)), np.zeros(500)]
     assert len(yaw_starts(aligned, TestTimeFitConfig())) == 4  # its footprint turn is one of the quarter turns
     assert len(yaw_starts(pts, TestTimeFitConfig(quarter_turns=False, footprint_starts=False))) == 1
+
+
+def test_best_in_groups_keeps_the_lowest_keys_of_each_group():
+    key = np.array([3.0, 1.0, 2.0, 5.0, np.inf, 0.5, 4.0])
+    group = np.array([0, 0, 0, 1, 1, 2, 1])
+    assert best_in_groups(key, group, 1).tolist() == [1, 5, 6]
+    assert best_in_groups(key, group, 2).tolist() == [1, 2, 3, 5, 6]  # inf never kept
+    assert best_in_groups(np.zeros(3), np.zeros(3, np.int64), 2).tolist() == [0, 1]  # ties: the lower index
