@@ -19,7 +19,7 @@ gravity frame of the room (Z up, floor at 0, metres). Each object is fitted by t
 * **fit** — the pipeline's default now: the same with the default yaw starts (the pose stage's yaw,
   its quarter turns and the footprint's minimum-area-rectangle orientation with its quarter turns,
   pre-screened, the best start per candidate fitted);
-* **fit_cats** — "fit" with ``TestTimeFitConfig(category_candidates=True)``: the nearest source of
+* **fit_cats** (only with ``--category-candidates``) — "fit" with ``TestTimeFitConfig(category_candidates=True)``: the nearest source of
   every category the 5 candidates lack joins the pre-screen, the best 5 are fitted;
 * **scene_hint** — the same with the viewpoint hint for room scans (``scene_viewpoint``: 1.5 m above
   the centre of the bounding box of the scan's object points; the refine stage's ``viewpoint_hint``);
@@ -75,7 +75,7 @@ from scan2cad_jrd.geometry.poisson import PoissonConfig, poisson_samples
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "test_time_fit.md"
-VARIANTS = ("network", "fit_1yaw", "fit", "fit_cats", "scene_hint", "cameras")
+VARIANTS = ("network", "fit_1yaw", "fit", "scene_hint", "cameras")  # + "fit_cats" with --category-candidates
 N_SAMPLES = 4096
 RIDGE = 1.0  # the logistic fit's ridge: with ~80 fits and correlated features a weak one gave a
 # free-space weight of the wrong sign
@@ -315,9 +315,14 @@ def main() -> None:
     ap.add_argument("--rooms", type=int, default=16)
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--category-candidates", action="store_true",
+                    help="also the fit_cats variant (TestTimeFitConfig(category_candidates=True))")
     ap.add_argument("--dump", type=Path, default=None, help="also write the per-object figures as JSON here")
     args = ap.parse_args()
     load0 = os.getloadavg()[0]
+    global VARIANTS
+    if args.category_candidates:
+        VARIANTS = VARIANTS[:3] + ("fit_cats",) + VARIANTS[3:]
     data = run(args)
     cal = calibrate(data["calibration"])
     text = report(data, cal, args, load0, os.getloadavg()[0])

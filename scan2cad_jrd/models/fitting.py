@@ -600,8 +600,10 @@ class Fitter:
         from every yaw of :func:`~scan2cad_jrd.models.test_time_fit.yaw_starts` (each a frame of its
         own: the object re-canonicalised at that turn, the network's deformation towards it); a
         pre-screen (:func:`~scan2cad_jrd.models.test_time_fit.prescreen`) keeps the best
-        ``starts_kept`` starts per candidate for the full fit (by the score and the size prior of
-        the rank key), and the candidate keeps its best fitted start. Each result records every candidate's score (``candidates``, best first;
+        ``starts_kept`` starts per candidate for the full fit (by the score and the stretch of the
+        network's deformation; not by the size prior, which on generated rooms preferred the
+        quarter-turned starts whose deformation happened to have a plausible size), and the
+        candidate keeps its best fitted start. Each result records every candidate's score (``candidates``, best first;
         ``runners_up`` in the same order) and the fit figures ``test_time_score``,
         ``test_time_steps``, ``test_time_start_deg`` (the chosen start's turn of the points),
         ``test_time_starts`` (starts tried), ``test_time_yaw_deg`` (the fit's own yaw change from
@@ -654,9 +656,11 @@ class Fitter:
                              torch.from_numpy(scene.support_z))
         rows = torch.arange(len(flat))
         if e_n > t_n:
-            size0 = self._candidate_size_d2(net.params[:, :p].double().numpy(), flat, scene.metres[owner])
-            prior = np.where(ids.reshape(-1)[group] >= 0, cfg.size_prior_weight * size0 / 2.0, np.inf)
+            prior = np.where(ids.reshape(-1)[group] >= 0, 0.0, np.inf)  # padding never kept
             rows, key = prescreen(problem, torch.from_numpy(ent_start_a[owner]), torch.from_numpy(group), cfg, prior)
+            if cfg.shared_start:  # every candidate from the object's best starts (over all its pairs)
+                entries = owner[best_in_groups(key, obj_of, cfg.starts_kept)]
+                rows = torch.from_numpy(np.flatnonzero(np.isin(owner, entries) & np.isfinite(prior)).astype(np.int64))
             if k > cfg.k:  # category candidates: the cfg.k best candidates (by their best start) go on
                 rn0 = rows.numpy()
                 best_start = best_in_groups(key[rn0], group[rn0], 1)

@@ -100,6 +100,16 @@ class TestTimeFitConfig:
     given frame's start is kept over another start unless the other's pre-screen score is lower by
     more than this share (a tie between a box's front and back goes to the pose stage's choice).
     With ``quarter_turns`` and ``footprint_starts`` off there is one start: the given frame.
+    start_stretch_weight : the pre-screen key also counts ``start_stretch_weight *``
+    :func:`stretch` of the start's network-deformed shape (how far its bounding box's proportions
+    moved from the source's own): the deformation can stretch a source turned a quarter off until
+    it covers the scan as well (a 2:1 table turned 90° becomes a 1:2 table), and the start that
+    needs the source least stretched is the one whose axes agree with the source's.
+    shared_start : all of an object's candidates go on from the same ``starts_kept`` starts, those
+    of its best pre-screened (candidate, start) pairs, instead of each candidate from its own best:
+    then the size prior of the rank key chooses between candidates in one orientation, not the
+    orientation (on generated rooms it preferred a quarter-turned start whose deformation happened
+    to have a more plausible size).
     category_candidates : besides the k candidates, the nearest source (retrieval distance, in the
     given frame) of each database category none of them has joins the pre-screen, and the full fit
     takes the ``k`` candidates with the best pre-screen keys (each at its best starts), so the fit
@@ -138,6 +148,8 @@ class TestTimeFitConfig:
     start_merge_deg: float = 5.0
     starts_kept: int = 1
     start_margin: float = 0.05
+    start_stretch_weight: float = 1.0
+    shared_start: bool = True
     category_candidates: bool = False
     seed: int = 0
 
@@ -153,8 +165,10 @@ class TestTimeFitConfig:
                    self.tolerance, self.max_yaw_deg, self.max_shift, self.max_log_scale, self.support_gap)
         if not all(v >= 0 for v in weights):
             raise ValueError("weights, tolerance, pose bounds and support_gap must be >= 0")
-        if self.starts_kept < 1 or not 0 <= self.start_merge_deg < 45 or self.start_margin < 0:
-            raise ValueError("need starts_kept >= 1, 0 <= start_merge_deg < 45 and start_margin >= 0")
+        if self.starts_kept < 1 or not 0 <= self.start_merge_deg < 45 or self.start_margin < 0 \
+                or self.start_stretch_weight < 0:
+            raise ValueError("need starts_kept >= 1, 0 <= start_merge_deg < 45, start_margin >= 0 and "
+                             "start_stretch_weight >= 0")
         if self.viewpoint_hint not in VIEWPOINT_HINTS:
             raise ValueError(f"viewpoint_hint must be one of {VIEWPOINT_HINTS}, got {self.viewpoint_hint!r}")
         if not -90 < self.hint_elevation_deg < 90:
@@ -480,6 +494,25 @@ def yaw_starts(points: np.ndarray, config: TestTimeFitConfig) -> np.ndarray:
     return np.asarray(starts, np.float64)
 
 
+def _extents(batch: SourceBatch, params: torch.Tensor) -> torch.Tensor:
+    """(B, 3) bounding-box size of the real parts of ``params`` (B, P, 6)."""
+    m = batch.part_mask[..., None]
+    lo = torch.where(m, params[..., :3] - params[..., 3:], torch.full_like(params[..., :3], float("inf"))).amin(1)
+    hi = torch.where(m, params[..., :3] + params[..., 3:], torch.full_like(params[..., :3], -float("inf"))).amax(1)
+    return hi - lo
+
+
+def stretch(batch: SourceBatch, params: torch.Tensor, floor: float = 1e-3) -> torch.Tensor:
+    """(B,) float64 the squared log change of the proportions of the shapes ``params`` (B, P, 6)
+    from their sources' own (``batch.default_params``): ``Σ_axes (log(e_a / ē) − log(e⁰_a / ē⁰))²``
+    with ``e`` the bounding-box size (each at least ``floor``) and ``ē`` its geometric mean (a
+    uniform scale is no stretch)."""
+    e = torch.log(_extents(batch, params).double().clamp_min(floor))
+    e0 = torch.log(_extents(batch, batch.default_params).double().clamp_min(floor))
+    d = (e - e.mean(1, keepdim=True)) - (e0 - e0.mean(1, keepdim=True))
+    return (d ** 2).sum(1)
+
+
 def best_in_groups(key: np.ndarray, group: np.ndarray, n: int) -> np.ndarray:
     """(R,) int64 sorted indices: the ``n`` lowest ``key`` (B,) of every ``group`` (B,) int64 (ties
     to the lower index; a non-finite key is never kept)."""
@@ -501,7 +534,8 @@ def prescreen(problem: FitProblem, start_index: torch.Tensor, group: torch.Tenso
     ``group`` (B,) int64 (the pairs of one candidate at its several starts) the ``starts_kept`` best
     (:func:`best_in_groups`) — and every pair's pre-screen key ``log(score) + prior``: the score of
     the start's shape (``init_raw``, no pose change, no optimisation; ``n_fit_points`` scan points),
-    ``prior`` (B,) float64 e.g. the size prior of the rank key (None: 0; inf: never kept), the row
+    ``prior`` (B,) float64 e.g. the size prior of the rank key (None: 0; inf: never kept), plus
+    ``start_stretch_weight`` times the shape's :func:`stretch`, the row
     with ``start_index`` (B,) 0 (the given frame) counted better by ``start_margin`` (its score
     divided by ``1 + start_margin``)."""
     b = len(problem.batch)
@@ -512,9 +546,11 @@ def prescreen(problem: FitProblem, start_index: torch.Tensor, group: torch.Tenso
         return torch.zeros(0, dtype=torch.int64), np.zeros(0)
     sub = problem.targets.index_select(1, _subset(problem.targets.shape[1], config.n_fit_points, config.seed))
     with torch.no_grad():
-        t = shape_terms(problem.batch, params_from_raw(problem.batch, problem.init_raw, 1.0), sub, problem.owner,
-                        problem.maps, problem.support_z, config)
+        params = params_from_raw(problem.batch, problem.init_raw, 1.0)
+        t = shape_terms(problem.batch, params, sub, problem.owner, problem.maps, problem.support_z, config)
         key = np.log(np.maximum(_score(t, config).double().numpy(), 1e-30))
+        if config.start_stretch_weight > 0:
+            key = key + config.start_stretch_weight * stretch(problem.batch, params).numpy()
     if prior is not None:
         key = key + np.asarray(prior, np.float64)
     key = np.where(start_index.numpy() == 0, key - math.log1p(config.start_margin), key)
@@ -529,5 +565,5 @@ def problem_rows(problem: FitProblem, rows: torch.Tensor) -> FitProblem:
 
 __all__ = ["VIEWPOINT_HINTS", "TestTimeFitConfig", "FitProblem", "FitOutcome", "rotation_z_torch", "subsample_batch",
            "hint_viewpoints", "scene_viewpoint",
-           "symmetry_partners", "shape_terms", "evaluate_shapes", "fit_pairs", "take_rows", "yaw_starts", "best_in_groups", "prescreen",
+           "symmetry_partners", "shape_terms", "evaluate_shapes", "fit_pairs", "take_rows", "yaw_starts", "best_in_groups", "stretch", "prescreen",
            "problem_rows"]

@@ -24,7 +24,7 @@ from scan2cad_jrd.models.confidence import (FEATURES, ConfidenceConfig, category
                                             scan_size_warning, size_d2, verdict)
 from scan2cad_jrd.frontend.objects import canonicalize
 from scan2cad_jrd.models.test_time_fit import (FitProblem, TestTimeFitConfig, evaluate_shapes, best_in_groups, fit_pairs, prescreen,
-                                               problem_rows, rotation_z_torch, scene_viewpoint, yaw_starts)
+                                               problem_rows, rotation_z_torch, scene_viewpoint, stretch, yaw_starts)
 from scan2cad_jrd.structures.source_batch import collate_sources
 from scan2cad_jrd.training.sampling import box_source_geometry
 
@@ -267,3 +267,15 @@ def test_best_in_groups_keeps_the_lowest_keys_of_each_group():
     assert best_in_groups(key, group, 1).tolist() == [1, 5, 6]
     assert best_in_groups(key, group, 2).tolist() == [1, 2, 3, 5, 6]  # inf never kept
     assert best_in_groups(np.zeros(3), np.zeros(3, np.int64), 2).tolist() == [0, 1]  # ties: the lower index
+
+
+def test_stretch_is_zero_for_a_uniform_scale_and_known_for_swapped_proportions():
+    geom = cabinet_with_back()
+    batch = collate_sources([geom, geom, geom])
+    p0 = batch.default_params
+    uniform = torch.cat([p0[..., :3] * 1.3, p0[..., 3:] * 1.3], -1)
+    swap = torch.cat([p0[..., [1, 0, 2]], p0[..., [4, 3, 5]]], -1)  # X and Y exchanged: the box turned 90°
+    s = stretch(batch, torch.stack([p0[0], uniform[1], swap[2]])).numpy()
+    e = (p0[0, :, :3] + p0[0, :, 3:]).amax(0) - (p0[0, :, :3] - p0[0, :, 3:]).amin(0)
+    r = math.log(float(e[0]) / float(e[1]))
+    np.testing.assert_allclose(s, [0.0, 0.0, 2 * r * r], atol=1e-9)
