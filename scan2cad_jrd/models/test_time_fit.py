@@ -54,6 +54,7 @@ import torch
 
 from scan2cad_jrd.geometry.chamfer import nearest_neighbors
 from scan2cad_jrd.geometry.deform import deform_samples, params_from_raw
+from scan2cad_jrd.geometry.footprint import footprint_angle
 from scan2cad_jrd.geometry.free_space import DepthMapConfig, DepthMaps, free_space_violation
 from scan2cad_jrd.geometry.symmetry import reflect_points
 from scan2cad_jrd.structures.source_batch import SourceBatch
@@ -87,6 +88,33 @@ class TestTimeFitConfig:
     shape's size against its category's sources, :func:`~scan2cad_jrd.models.confidence.size_d2`), a
     Gaussian size likelihood beside the fit — without it a bin stretched to a cabinet's size beat the
     cabinets it fits almost as well; seed : the subsets.
+
+    Several yaw starts per candidate (:func:`yaw_starts`, :func:`prescreen`; the fit itself moves
+    the yaw only within ``±max_yaw_deg`` of its start): quarter_turns : start also from the given
+    frame's quarter turns (+90°, +180°, +270°); footprint_starts : start also from the orientation of
+    the footprint's minimum-area rectangle (:func:`~scan2cad_jrd.geometry.footprint.footprint_angle`
+    of the scan's XY points: the least-area rectangle, near-ties by the points on its sides) and its quarter turns, unless it lies within ``start_merge_deg`` of a
+    start already taken; starts_kept : starts per candidate that go on to the full fit after a
+    pre-screen of every (candidate, start) pair (the network-deformed source in the start's frame,
+    no optimisation, scored by the fit's score on ``n_fit_points`` scan points); start_margin : the
+    given frame's start is kept over another start unless the other's pre-screen score is lower by
+    more than this share (a tie between a box's front and back goes to the pose stage's choice).
+    With ``quarter_turns`` and ``footprint_starts`` off there is one start: the given frame.
+    start_stretch_weight : the pre-screen key also counts ``start_stretch_weight *``
+    :func:`stretch` of the start's network-deformed shape (how far its bounding box's proportions
+    moved from the source's own): the deformation can stretch a source turned a quarter off until
+    it covers the scan as well (a 2:1 table turned 90° becomes a 1:2 table), and the start that
+    needs the source least stretched is the one whose axes agree with the source's.
+    shared_start : all of an object's candidates go on from the same ``starts_kept`` starts, those
+    of its best pre-screened (candidate, start) pairs, instead of each candidate from its own best:
+    then the size prior of the rank key chooses between candidates in one orientation, not the
+    orientation (on generated rooms it preferred a quarter-turned start whose deformation happened
+    to have a more plausible size).
+    category_candidates : besides the k candidates, the nearest source (retrieval distance, in the
+    given frame) of each database category none of them has joins the pre-screen, and the full fit
+    takes the ``k`` candidates with the best pre-screen keys (each at its best starts), so the fit
+    and the size prior can choose a category the retrieval ranked low (an object whose retrieval
+    was restricted by a category hint gets none).
     """
 
     __test__ = False  # not a pytest test class, whatever its name
@@ -115,6 +143,14 @@ class TestTimeFitConfig:
     hint_elevation_deg: float = 35.0
     hint_distance: float = 2.5
     size_prior_weight: float = 0.5
+    quarter_turns: bool = True
+    footprint_starts: bool = True
+    start_merge_deg: float = 5.0
+    starts_kept: int = 1
+    start_margin: float = 0.05
+    start_stretch_weight: float = 1.0
+    shared_start: bool = True
+    category_candidates: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -129,6 +165,10 @@ class TestTimeFitConfig:
                    self.tolerance, self.max_yaw_deg, self.max_shift, self.max_log_scale, self.support_gap)
         if not all(v >= 0 for v in weights):
             raise ValueError("weights, tolerance, pose bounds and support_gap must be >= 0")
+        if self.starts_kept < 1 or not 0 <= self.start_merge_deg < 45 or self.start_margin < 0 \
+                or self.start_stretch_weight < 0:
+            raise ValueError("need starts_kept >= 1, 0 <= start_merge_deg < 45, start_margin >= 0 and "
+                             "start_stretch_weight >= 0")
         if self.viewpoint_hint not in VIEWPOINT_HINTS:
             raise ValueError(f"viewpoint_hint must be one of {VIEWPOINT_HINTS}, got {self.viewpoint_hint!r}")
         if not -90 < self.hint_elevation_deg < 90:
@@ -310,7 +350,8 @@ def shape_terms(batch: SourceBatch, params: torch.Tensor, targets: torch.Tensor,
     return out
 
 
-def _rows(batch: SourceBatch, rows: torch.Tensor) -> SourceBatch:
+def take_rows(batch: SourceBatch, rows: torch.Tensor) -> SourceBatch:
+    """The sources ``rows`` (R,) int64 of ``batch`` (padding kept)."""
     return SourceBatch(**{k: None if v is None else v.index_select(0, rows) for k, v in batch.__dict__.items()})
 
 
@@ -318,7 +359,7 @@ def _terms(problem: FitProblem, raw: torch.Tensor, a: torch.Tensor, config: Test
            rows: torch.Tensor, matches: Optional[torch.Tensor] = None,
            partners: Optional[torch.Tensor] = None) -> Dict[str, torch.Tensor]:
     """The objective's terms (each (R,)) for the pairs ``rows``."""
-    batch = problem.batch if len(rows) == len(problem.batch) else _rows(problem.batch, rows)
+    batch = problem.batch if len(rows) == len(problem.batch) else take_rows(problem.batch, rows)
     out = shape_terms(batch, params_from_raw(batch, raw, 1.0), problem.targets.index_select(0, rows),
                       problem.owner.index_select(0, rows), problem.maps, problem.support_z, config, _pose(a, config),
                       matches, partners)
@@ -434,6 +475,95 @@ def fit_pairs(problem: FitProblem, config: TestTimeFitConfig = TestTimeFitConfig
                       {k: terms[k].double() for k in keep}, steps)
 
 
+def yaw_starts(points: np.ndarray, config: TestTimeFitConfig) -> np.ndarray:
+    """(H,) float64 the yaw starts (radians, the turn of the object's points about their XY box
+    centre, as :func:`~scan2cad_jrd.frontend.objects.canonicalize` takes it) of an object whose
+    points (K, 3) are in its given frame: 0 first, then (``quarter_turns``) π/2, π, 3π/2, then
+    (``footprint_starts``) the turn that lays the footprint's minimum-area rectangle along the axes
+    and its quarter turns, when it is more than ``start_merge_deg`` from every start already taken."""
+    starts = [0.0] + ([math.pi / 2, math.pi, 3 * math.pi / 2] if config.quarter_turns else [])
+    if config.footprint_starts:
+        # turning the points by -angle lays the rectangle's first side along +X
+        base = -footprint_angle(np.asarray(points, np.float64)[:, :2])
+        merge = math.radians(config.start_merge_deg)
+        for q in range(4):
+            a = base + q * math.pi / 2
+            gap = np.abs((np.asarray(starts) - a + math.pi) % (2 * math.pi) - math.pi)
+            if gap.min() > merge:
+                starts.append(a % (2 * math.pi))
+    return np.asarray(starts, np.float64)
+
+
+def _extents(batch: SourceBatch, params: torch.Tensor) -> torch.Tensor:
+    """(B, 3) bounding-box size of the real parts of ``params`` (B, P, 6)."""
+    m = batch.part_mask[..., None]
+    lo = torch.where(m, params[..., :3] - params[..., 3:], torch.full_like(params[..., :3], float("inf"))).amin(1)
+    hi = torch.where(m, params[..., :3] + params[..., 3:], torch.full_like(params[..., :3], -float("inf"))).amax(1)
+    return hi - lo
+
+
+def stretch(batch: SourceBatch, params: torch.Tensor, floor: float = 1e-3) -> torch.Tensor:
+    """(B,) float64 the squared log change of the proportions of the shapes ``params`` (B, P, 6)
+    from their sources' own (``batch.default_params``): ``Σ_axes (log(e_a / ē) − log(e⁰_a / ē⁰))²``
+    with ``e`` the bounding-box size (each at least ``floor``) and ``ē`` its geometric mean (a
+    uniform scale is no stretch)."""
+    e = torch.log(_extents(batch, params).double().clamp_min(floor))
+    e0 = torch.log(_extents(batch, batch.default_params).double().clamp_min(floor))
+    d = (e - e.mean(1, keepdim=True)) - (e0 - e0.mean(1, keepdim=True))
+    return (d ** 2).sum(1)
+
+
+def best_in_groups(key: np.ndarray, group: np.ndarray, n: int) -> np.ndarray:
+    """(R,) int64 sorted indices: the ``n`` lowest ``key`` (B,) of every ``group`` (B,) int64 (ties
+    to the lower index; a non-finite key is never kept)."""
+    key, group = np.asarray(key, np.float64), np.asarray(group, np.int64)
+    b = len(key)
+    if b == 0:
+        return np.zeros(0, np.int64)
+    order = np.lexsort((np.arange(b), key, group))
+    g = group[order]
+    first = np.r_[0, np.flatnonzero(np.diff(g)) + 1]
+    pos = np.arange(b) - np.repeat(first, np.diff(np.r_[first, b]))
+    keep = order[(pos < n) & np.isfinite(key[order])]
+    return np.sort(keep).astype(np.int64)
+
+
+def prescreen(problem: FitProblem, start_index: torch.Tensor, group: torch.Tensor, config: TestTimeFitConfig,
+              prior: Optional[np.ndarray] = None):
+    """``(rows (R,) int64 sorted, key (B,) float64)``: the rows of ``problem`` to fit fully — per
+    ``group`` (B,) int64 (the pairs of one candidate at its several starts) the ``starts_kept`` best
+    (:func:`best_in_groups`) — and every pair's pre-screen key ``log(score) + prior``: the score of
+    the start's shape (``init_raw``, no pose change, no optimisation; ``n_fit_points`` scan points),
+    ``prior`` (B,) float64 e.g. the size prior of the rank key (None: 0; inf: never kept), plus
+    ``start_stretch_weight`` times the shape's :func:`stretch`, the row
+    with ``start_index`` (B,) 0 (the given frame) counted better by ``start_margin`` (its score
+    divided by ``1 + start_margin``)."""
+    b = len(problem.batch)
+    if start_index.shape != (b,) or group.shape != (b,):
+        raise ValueError(f"start_index and group must have shape ({b},), got {tuple(start_index.shape)}, "
+                         f"{tuple(group.shape)}")
+    if b == 0:
+        return torch.zeros(0, dtype=torch.int64), np.zeros(0)
+    sub = problem.targets.index_select(1, _subset(problem.targets.shape[1], config.n_fit_points, config.seed))
+    with torch.no_grad():
+        params = params_from_raw(problem.batch, problem.init_raw, 1.0)
+        t = shape_terms(problem.batch, params, sub, problem.owner, problem.maps, problem.support_z, config)
+        key = np.log(np.maximum(_score(t, config).double().numpy(), 1e-30))
+        if config.start_stretch_weight > 0:
+            key = key + config.start_stretch_weight * stretch(problem.batch, params).numpy()
+    if prior is not None:
+        key = key + np.asarray(prior, np.float64)
+    key = np.where(start_index.numpy() == 0, key - math.log1p(config.start_margin), key)
+    return torch.from_numpy(best_in_groups(key, group.numpy(), config.starts_kept)), key
+
+
+def problem_rows(problem: FitProblem, rows: torch.Tensor) -> FitProblem:
+    """The sub-problem of pairs ``rows`` (R,) int64 (the objects, their maps and support stay)."""
+    return problem._replace(batch=take_rows(problem.batch, rows), targets=problem.targets.index_select(0, rows),
+                            owner=problem.owner.index_select(0, rows), init_raw=problem.init_raw.index_select(0, rows))
+
+
 __all__ = ["VIEWPOINT_HINTS", "TestTimeFitConfig", "FitProblem", "FitOutcome", "rotation_z_torch", "subsample_batch",
            "hint_viewpoints", "scene_viewpoint",
-           "symmetry_partners", "shape_terms", "evaluate_shapes", "fit_pairs"]
+           "symmetry_partners", "shape_terms", "evaluate_shapes", "fit_pairs", "take_rows", "yaw_starts", "best_in_groups", "stretch", "prescreen",
+           "problem_rows"]
