@@ -304,7 +304,7 @@ def bench_generated(n_rooms: int) -> dict:
 def report(args, scannet, sun, pcl, gen, wall: float) -> str:
     L = header("Floor benchmark: tilt and object points lost to floor removal, before / after", script=__file__,
                preset="before: `SupportConfig(robust_floor=False, keep_columns=False)`; after: the robust floor with the "
-                      "column rule, `SupportConfig(keep_columns=True)` (the default keeps columns off)",
+                      "column rule, `SupportConfig(keep_columns=True)` (the defaults)",
                libraries=("open3d", "numpy"), notes=[f"wall time: {wall:.0f} s in all"])
     L += ["Before: the flat RANSAC floor with its noise band (`SupportConfig(robust_floor=False, keep_columns=False)`, "
          "which reproduces the previous code exactly). After: the robust floor with the column rule (`frontend/floor.py`: per-cell floor "

@@ -95,18 +95,35 @@ class SupportConfig:
     floor_max_warp : how far the floor may depart from its plane (m).
     keep_columns : never remove floor-band points whose column continues upward into an object
         within ``column_radius`` (m) (legs, casters, pedestals); see :func:`~.floor.floor_mask`.
-        Off by default: on a generated single-chair scan (tests/e2e) the band points it keeps turn a
-        small disconnected fragment beside the chair into a second object; on it meets the ≤ 2 % loss
-        goal on ScanNet and the thick-floor rooms, off it loses 2–5 % (BENCHMARKS.md, floor).
+        On by default. Measured (2026-12-17, with the segment stage's enclosed-piece and fragment
+        merges and wall-strip drop): ScanNet scene0000_00 floor loss 1.9 % -> 0.8 % mean of the 22
+        furniture objects, 9 -> 3 of them above 2 % (benchmarks/results/real_rooms.md), recall the
+        same (1/22), one more exported object (a 161-point raised-floor piece where floor meets wall:
+        precision 1/4 -> 1/5); generated rooms (test_synth_rooms.py) 18/20 either way, the e2e scans
+        (the single chair that once came out as two objects included) pass, and on the 20 + 20
+        generated rooms of bench_reconstructed.py found / spurious go 58/59 / 16 of 75 -> 58/59 /
+        17 of 76 (reconstructed) and 45/51 / 20 of 65 -> 45/51 / 22 of 68 (depth views), mesh better
+        than Poisson 31 -> 34 of 59 and 21/45 -> 20/46. It was off because
+        on the generated single-chair scan (tests/e2e) the band points it kept made a small
+        disconnected fragment beside the chair a second object; the segment stage's merges now
+        absorb it.
     wall_keep_protrusions : measure a wall's band on its own surface (points whose local normal is
         parallel to the wall's within ``wall_parallel_deg``) and, beyond the threshold, remove only
         such points, so what stands against a wall or protrudes from it keeps its back
         (:mod:`scan2cad_jrd.frontend.walls`); with ``adaptive_margin``. Off (the default): the band
-        from all residuals near the wall, every point in it removed. Off by default because, measured,
-        it cut ScanNet's wall loss from 5.1 % to 0.8 % of the furniture's points but found no more
-        furniture there (1/22 either way), left wall strips as extra objects (precision 1/4 -> 1/9)
-        and lowered the instance recall on generated rooms (tests/frontend/test_synth_rooms.py,
-        18/20 -> 17/20: the strips it leaves join furniture that stands near a wall).
+        from all residuals near the wall, every point in it removed. Off by default because,
+        re-measured on 2026-12-17 (after the segment stage's wall-strip drop and enclosed-piece
+        merge): on ScanNet scene0000_00 it cuts the wall loss from 5.1 % to 0.8 % mean of the 22
+        furniture objects (11 -> 2 above 2 %) but finds no more furniture (1/22) and exports curtain
+        and wall pieces (precision 1/4 -> 1/7, with ``keep_columns`` 1/5 -> 1/8); on generated depth
+        rooms it fails: a noisy depth wall is a layer ~8 cm thick whose PCA normals
+        (``normal_radius`` 6 cm) are parallel to the wall for only 50-65 % of its points, so the band
+        measured on those collapses to the 2 cm minimum and the rest of the wall stays (room 2002 of
+        tests/frontend/test_synth_rooms.py: 12k wall points left, two > 3.5 m clusters dropped with
+        a table inside one; recall 18/20 -> 17/20, below the test's 90 %); with both rules the 20
+        depth-view rooms of bench_reconstructed.py export 35 spurious objects of 84 (found 48/51)
+        against 22 of 68 (found 45/51) with the column rule alone, the reconstructed ones 19 of 78
+        against 17 of 76.
     wall_parallel_deg : see ``wall_keep_protrusions``.
     wall_min_fraction : a wall needs at least this fraction of the scan's points.
     max_ransac_points : RANSAC runs on a random subset of at most this many points.
@@ -146,7 +163,7 @@ class SupportConfig:
     floor_tilt_prior_deg: float = 2.0
     floor_prior_max_deg: float = 5.0
     floor_max_warp: float = 0.06
-    keep_columns: bool = False
+    keep_columns: bool = True
     column_radius: float = 0.03
     wall_keep_protrusions: bool = False
     wall_parallel_deg: float = 30.0

@@ -18,7 +18,7 @@ from scan2cad_jrd.frontend.support import SupportConfig, find_support, support_m
 from scan2cad_jrd.synth.floor_rooms import OBJECT_NAMES, FloorRoomConfig, floor_room
 
 BEFORE = SupportConfig(up_hint="+z", robust_floor=False, keep_columns=False)
-# the robust floor with the column rule (off by default, see SupportConfig.keep_columns)
+# the robust floor with the column rule (the defaults, see SupportConfig.keep_columns)
 AFTER = SupportConfig(up_hint="+z", keep_columns=True)
 DEFAULT = SupportConfig(up_hint="+z")
 

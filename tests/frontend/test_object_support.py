@@ -89,7 +89,7 @@ def test_a_room_with_a_table_end_to_end():
     pts = np.concatenate([floor, table, box]) + rng.normal(0, 0.002, (len(floor) + len(table) + len(box), 3))
     lab = np.r_[np.full(len(floor), -1), np.zeros(len(table), int), np.ones(len(box), int)]
     cloud = PointCloud(pts, attributes={"instance": lab})
-    res = find_support(cloud, SupportConfig(up_hint="+z", keep_columns=True))
+    res = find_support(cloud, SupportConfig(up_hint="+z"))  # the defaults keep the feet (keep_columns)
     assert len(res.table_planes) >= 1
     surfaces = support_surfaces(res, cloud.points)
     off = remove_support(cloud, res)

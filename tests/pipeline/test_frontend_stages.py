@@ -92,8 +92,8 @@ def test_room_objects_match_the_truth(batch):
         assert np.linalg.norm(hi - lo) == pytest.approx(1.0, abs=1e-9)
     # every piece of furniture stands on the floor (z = 0 here) and kept its feet: its bottom is at it
     for e in entries:
-        # the gap is the floor band removed under each object (2-4 cm here): the column rule that keeps
-        # band points under legs is off by default (SupportConfig.keep_columns)
+        # the gap is what the floor removal left under each object (the column rule,
+        # SupportConfig.keep_columns, keeps band points under legs)
         assert e.support_kind == "floor" and abs(e.support_z) < 0.01 and -0.01 < e.support_gap < 0.04, e
     summary = {s.name: s.summary for s in st["room"].stages}
     assert summary["denoise"]["counts"]["input"] == len(room.cloud)
