@@ -34,7 +34,8 @@ so every point the front end kept or removed is an input vertex, found again by 
 * **scan -> mesh**: median distance (cm) from the annotated object's vertices to its matched
   exported mesh (brought back to the input frame), and from the exported object's own points.
 * **Segmentation alone**: the segment step rerun on the support stage's cloud with other DBSCAN
-  radii (no model): how many furniture objects any radius gets as one instance (IoU >= 0.5).
+  radii (DBSCAN alone), with the oversize mesh fallback and with the mesh segmentation (no model):
+  how many furniture objects each gets as one instance (IoU >= 0.5).
 * **SUN RGB-D truth**: per labelled box, the view's points inside it more than 3 cm above its
   bottom (the boxes stand on the floor; a point in two boxes goes to the smaller): point IoU, as
   above, not a 3D box IoU.
@@ -247,18 +248,23 @@ def object_rows(a: dict, points: np.ndarray, truth: np.ndarray, ids: List[int], 
 
 
 def segmentation_sweep(a: dict, truth: np.ndarray, furniture: List[int], mesh: Optional[ScanMesh] = None) -> List[dict]:
-    """The segment step alone on the support stage's cloud at other DBSCAN radii, and with the mesh
-    segmentation (``eps`` "mesh") when ``mesh`` (the scan's triangles over the input points) is
-    given: instances and furniture with an instance at IoU >= 0.5 (no filter after it, no model)."""
+    """The segment step alone on the support stage's cloud: DBSCAN alone (``oversize_mesh_fallback``
+    off) at other radii, and, when ``mesh`` (the scan's triangles over the input points) is given,
+    DBSCAN with the oversize mesh fallback (``eps`` "fallback") and the mesh segmentation alone
+    (``eps`` "mesh"): instances and furniture with an instance at IoU >= 0.5 (no filter after it,
+    no model)."""
     base: SegmentStepConfig = a["segment_config"]
     idx_sup = a["support_index"]
+    if mesh is not None:
+        mesh = mesh._replace(index=idx_sup)
     out = []
-    for eps in SWEEP + (("mesh",) if mesh is not None else ()):
+    for eps in SWEEP + (("fallback", "mesh") if mesh is not None else ()):
         if eps == "mesh":
             cfg = replace(base, mesh_segmentation=True)
-            mesh = mesh._replace(index=idx_sup)
+        elif eps == "fallback":
+            cfg = replace(base, mesh_segmentation=False, oversize_mesh_fallback=True)
         else:
-            cfg = replace(base, mesh_segmentation=False,
+            cfg = replace(base, mesh_segmentation=False, oversize_mesh_fallback=False,
                           cluster=base.cluster if eps is None else replace(base.cluster, eps=eps, adaptive_eps_factor=0.0))
         step = segment_step(a["support_cloud"], a["support_frame"], cfg, mesh)
         pred = np.full(len(truth), -1, np.int64)
@@ -266,10 +272,10 @@ def segmentation_sweep(a: dict, truth: np.ndarray, furniture: List[int], mesh: O
             pred[idx_sup[inst]] = i
         m = match_instances(pred, truth, IOU)
         m_ann, _ = match_annotated(pred, truth)
-        dropped = sum("too large" in w for w in step.warnings)
+        dropped = len(step.result.oversized)
         out.append({"eps": eps, "n": len(step.instances), "found": sum(g in m.pred_of for g in furniture),
                     "found_annotated": sum(g in m_ann.pred_of for g in furniture),
-                    "dropped_large": dropped, "median_best_iou": float(np.median([m.best_iou(g) for g in furniture]))})
+                    "dropped_large": dropped, "method": step.method, "median_best_iou": float(np.median([m.best_iou(g) for g in furniture]))})
     return out
 
 
@@ -510,16 +516,18 @@ def _scannet_section(sc: dict) -> List[str]:
           "a prediction that holds them. The secondary line leaves them out of both sides (neither in a "
           "prediction's size nor in the truth); a prediction lying wholly on unannotated vertices still counts "
           "as unmatched in its precision."]
-    L += ["", "### Segmentation alone, other DBSCAN radii and the mesh segmentation", "",
+    L += ["", "### Segmentation alone: other DBSCAN radii, the oversize mesh fallback, the mesh segmentation", "",
           "The segment step rerun on the support stage's cloud (gravity frame), nothing else changed: how many of the "
           f"{len(fur)} furniture objects come out as one instance (IoU >= 0.5), before any later filter.", "",
-          "| DBSCAN radius | instances | furniture found | found, unannotated ignored (secondary) | "
-          "clusters dropped as too large | median best IoU |",
+          "| segmentation | instances | furniture found | found, unannotated ignored (secondary) | "
+          "clusters too large for one object | median best IoU |",
           "|---|---:|---:|---:|---:|---:|"]
     for s in sc["sweep"]:
-        eps = ("default (adaptive: 4 x the median spacing, at least 5 cm)" if s["eps"] is None else
+        eps = ("DBSCAN alone, default radius (adaptive: 4 x the median spacing, at least 5 cm)" if s["eps"] is None else
                "no DBSCAN: mesh over-segmentation merged into objects (`mesh_segmentation = true`)" if s["eps"] == "mesh"
-               else f"{100 * s['eps']:.1f} cm")
+               else "default radius, clusters too large for one object segmented on the mesh "
+                    "(`oversize_mesh_fallback = true`)" if s["eps"] == "fallback"
+               else f"DBSCAN alone, {100 * s['eps']:.1f} cm")
         L.append(f"| {eps} | {s['n']} | {s['found']}/{len(fur)} | {s['found_annotated']}/{len(fur)} | "
                  f"{s['dropped_large']} | {s['median_best_iou']:.2f} |")
     L += ["", "### Category map (ScanNet name -> ours)", "",

@@ -9,9 +9,10 @@ step, each rerunnable alone: :mod:`scan2cad_jrd.pipeline.stages.frontend`) and
 * :func:`support_step` — the gravity frame from the floor or table top (``gravity_from_input``),
   floor / wall / ceiling points removed;
 * :func:`segment_step` — object instances (DBSCAN + split of merged clusters, a per-point
-  instance attribute, or, for a mesh scan with ``mesh_segmentation`` on, the mesh's
-  over-segmentation merged into objects: :mod:`scan2cad_jrd.frontend.mesh_segments`,
-  :mod:`scan2cad_jrd.frontend.mesh_objects`);
+  instance attribute, or, for a mesh scan, the mesh's over-segmentation merged into objects:
+  :mod:`scan2cad_jrd.frontend.mesh_segments`, :mod:`scan2cad_jrd.frontend.mesh_objects`; by
+  default only for the clusters DBSCAN finds too large for one object, ``oversize_mesh_fallback``;
+  for all of it with ``mesh_segmentation`` on);
 * :func:`canonicalise_step` — each object's canonical frame (gravity up, bounding-box centre at 0,
   unit diagonal; yaw 0 unless a yaw scorer is given), too small objects dropped.
 
@@ -31,7 +32,8 @@ from scan2cad_jrd.frontend.denoise import DenoiseConfig, DenoiseResult, denoise
 from scan2cad_jrd.frontend.mesh_objects import MeshObjectConfig, segment_objects
 from scan2cad_jrd.frontend.mesh_segments import MeshSegmentConfig, over_segment
 from scan2cad_jrd.frontend.objects import CanonicalObject, apply_transform, canonicalize
-from scan2cad_jrd.frontend.segment import SegmentConfig, SegmentResult, instances_from_attribute, segment_instances
+from scan2cad_jrd.frontend.segment import (SegmentConfig, SegmentResult, instances_from_attribute, keep_instance,
+                                           segment_instances)
 from scan2cad_jrd.frontend.support import SupportConfig, SupportRemoval, SupportResult, find_support, remove_support
 from scan2cad_jrd.frontend.units import UnitsConfig, UnitsResult, resolve_units
 from scan2cad_jrd.frontend.yaw import YawConfig, YawResult, YawScorer, estimate_yaw
@@ -125,11 +127,23 @@ class SegmentStepConfig:
         furniture objects at IoU 0.5 in 43 pieces against DBSCAN's 1/22 in the segmentation alone
         (benchmarks/results/real_rooms.md), but on generated reconstructed room meshes fewer than
         DBSCAN (47/59 against 52/59).
+    oversize_mesh_fallback : when the scan is a mesh whose triangles are given and DBSCAN makes a
+        cluster larger than ``cluster.max_size`` (objects joined through their contacts into a
+        room-sized cluster, which DBSCAN alone drops), the vertices of those clusters only are
+        segmented with the mesh segmentation (the whole mesh over-segmented once, the merges
+        restricted to those vertices; same object filters); DBSCAN's other instances stay as they
+        are. Point clouds without triangles, and meshes without an oversized cluster, are
+        segmented exactly as without it. Ignored when ``mesh_segmentation`` is on. On by default:
+        on ScanNet scene0000_00 (4 room-sized clusters) 5/22 furniture objects at IoU 0.5 in 43
+        instances against DBSCAN's 1/22 in 4 (segmentation alone; benchmarks/results/real_rooms.md);
+        on 20 generated reconstructed room meshes 18 rooms are unchanged (no oversized cluster)
+        and the other two gain an object (55/59 against DBSCAN's 54/59).
     """
 
     cluster: SegmentConfig = SegmentConfig()
     instance_attribute: str = ""
     mesh_segmentation: bool = False
+    oversize_mesh_fallback: bool = True
     mesh_segments: MeshSegmentConfig = MeshSegmentConfig()
     mesh_objects: MeshObjectConfig = MeshObjectConfig()
 
@@ -206,7 +220,7 @@ def support_step(cloud: PointCloud, frame: ScanFrame, config: SupportStepConfig 
 class SegmentStep(NamedTuple):
     """cloud : the segmented cloud (up frame of ``frame``, metres); result : the segmentation;
     instances, ids : the instances kept (indices into the given cloud) and their ids; method :
-    "dbscan", "mesh" or "attribute:<name>"; warnings : the step's notes."""
+    "dbscan", "mesh", "dbscan+mesh" (the oversize fallback ran) or "attribute:<name>"; warnings : the step's notes."""
 
     cloud: PointCloud
     result: SegmentResult
@@ -227,14 +241,17 @@ class ScanMesh(NamedTuple):
     index: np.ndarray
 
 
-def mesh_segment(cloud: PointCloud, frame: ScanFrame, mesh: ScanMesh, config: SegmentStepConfig) -> SegmentResult:
+def mesh_segment(cloud: PointCloud, frame: ScanFrame, mesh: ScanMesh, config: SegmentStepConfig,
+                 only: Optional[np.ndarray] = None) -> SegmentResult:
     """Instances of ``cloud`` (input frame, support removed; its points are ``mesh.vertices[mesh.index]``)
-    from the over-segmentation of the whole mesh: every vertex not in the cloud counts as removed."""
+    from the over-segmentation of the whole mesh: every vertex not in the cloud counts as removed.
+    only : (M,) int64 indices into ``cloud``: segment those points only (every other vertex counts
+    as removed, so no object holds it)."""
     if len(mesh.index) != len(cloud):
         raise InputError(f"mesh index has {len(mesh.index)} entries for {len(cloud)} points")
     up = apply_transform(frame.up_frame_from_input, mesh.vertices)
     removed = np.ones(len(up), bool)
-    removed[mesh.index] = False
+    removed[mesh.index if only is None else mesh.index[only]] = False
     segs = over_segment(up, mesh.faces, mesh.colours, config.mesh_segments)
     objs = segment_objects(up, segs, removed, config.mesh_objects, config.cluster)
     position = np.full(len(up), -1, np.int64)
@@ -250,7 +267,8 @@ def mesh_segment(cloud: PointCloud, frame: ScanFrame, mesh: ScanMesh, config: Se
 def segment_step(cloud: PointCloud, frame: ScanFrame, config: SegmentStepConfig = SegmentStepConfig(),
                  mesh: Optional[ScanMesh] = None) -> SegmentStep:
     """Object instances of ``cloud`` (input frame, support removed), in the up frame of ``frame``.
-    mesh : the scan's triangles (used when ``config.mesh_segmentation`` is on)."""
+    mesh : the scan's triangles (used when ``config.mesh_segmentation`` or
+    ``config.oversize_mesh_fallback`` is on)."""
     seg_cloud = PointCloud(apply_transform(frame.up_frame_from_input, cloud.points), attributes=dict(cloud.attributes),
                            units="m")
     attr = config.instance_attribute
@@ -268,7 +286,30 @@ def segment_step(cloud: PointCloud, frame: ScanFrame, config: SegmentStepConfig 
         seg = mesh_segment(cloud, frame, mesh, config)
         return SegmentStep(seg_cloud, seg, list(seg.instances), list(seg.ids), "mesh", list(seg.warnings))
     seg = segment_instances(seg_cloud, config.cluster)
+    if config.oversize_mesh_fallback and mesh is not None and seg.oversized:
+        seg = _oversize_fallback(cloud, seg_cloud.points, frame, mesh, config, seg)
+        return SegmentStep(seg_cloud, seg, list(seg.instances), list(seg.ids), "dbscan+mesh", list(seg.warnings))
     return SegmentStep(seg_cloud, seg, list(seg.instances), list(seg.ids), "dbscan", list(seg.warnings))
+
+
+def _oversize_fallback(cloud: PointCloud, up: np.ndarray, frame: ScanFrame, mesh: ScanMesh, config: SegmentStepConfig,
+                       seg: SegmentResult) -> SegmentResult:
+    """DBSCAN's instances ``seg`` of ``cloud`` (``up``: (N, 3) its points in the up frame) plus the
+    mesh segmentation of its oversized clusters' points (``config.oversize_mesh_fallback``), those
+    objects through DBSCAN's object filters (:func:`keep_instance`: wall strips out too);
+    instances ordered by first point, ids their positions."""
+    only = np.unique(np.concatenate(seg.oversized))
+    extra = mesh_segment(cloud, frame, mesh, config, only)
+    found = [i for i in extra.instances if keep_instance(up[i], config.cluster, [])]
+    instances = sorted([*seg.instances, *found], key=lambda a: int(a[0]))
+    labels = np.full(len(cloud), -1, np.int64)
+    for k, idx in enumerate(instances):
+        labels[idx] = k
+    note = (f"{len(seg.oversized)} cluster(s) too large for one object ({len(only)} points) segmented on the "
+            f"mesh instead: {len(found)} object(s)")
+    logger.info(note)
+    return SegmentResult(instances, labels, [*seg.warnings, note], seg.n_split, list(range(len(instances))),
+                         seg.n_merged + extra.n_merged, seg.oversized)
 
 
 class CanonicaliseStep(NamedTuple):
@@ -346,7 +387,7 @@ def process_scan(cloud: PointCloud, config: FrontendConfig = FrontendConfig(),
     """Turn one scan into canonical objects: the steps of :data:`STEPS` in order.
 
     faces : (F, 3) int64 triangles over ``cloud``'s points when the scan is a mesh's vertices (for
-    ``config.segment.mesh_segmentation``).
+    the mesh segmentation: ``config.segment.oversize_mesh_fallback``, ``mesh_segmentation``).
 
     Raises InputError for a scan with fewer than ``config.denoise.min_points`` points; scans without
     a plane, without objects, in the wrong units or of one huge object give a result with warnings.

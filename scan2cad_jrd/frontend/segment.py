@@ -184,6 +184,8 @@ class SegmentResult:
     n_split : pieces added by the split pass (before size filtering).
     ids : per instance, its id in the source labelling (the attribute value, or the position).
     n_merged : clusters merged into others (floating tops onto their legs, small fragments).
+    oversized : per cluster dropped as larger than ``max_size`` (a merged room, a wall), (K_i,)
+        int64 ascending indices into the segmented cloud (for a fallback segmentation of them).
     """
 
     instances: List[np.ndarray]
@@ -192,6 +194,7 @@ class SegmentResult:
     n_split: int = 0
     ids: List[int] = field(default_factory=list)
     n_merged: int = 0
+    oversized: List[np.ndarray] = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.instances)
@@ -527,7 +530,11 @@ def merge_enclosed(points: np.ndarray, instances: List[np.ndarray], config: Segm
     return merged, int(np.sum(root != np.arange(n)))
 
 
-def _keep(points: np.ndarray, config: SegmentConfig, warnings: List[str]) -> bool:
+def keep_instance(points: np.ndarray, config: SegmentConfig, warnings: List[str]) -> bool:
+    """Whether an instance's ``points`` (K, 3) (gravity frame) pass the object filters: at least
+    ``min_cluster_points``, largest extent in [``min_size``, ``max_size``] (larger: a warning
+    appended to ``warnings``), top above ``min_top_height``, bottom below ``max_bottom_height``, no
+    low wall strip (:func:`is_wall_strip`)."""
     ext = np.ptp(points, axis=0)
     size = float(ext.max())
     if len(points) < config.min_cluster_points or size < config.min_size:
@@ -587,10 +594,12 @@ def split_oversized(points: np.ndarray, config: SegmentConfig) -> List[np.ndarra
     return [np.sort(i) for i in sorted(out, key=lambda a: int(a.min()))]
 
 
-def _cluster(pts: np.ndarray, config: SegmentConfig, warnings: List[str]) -> Tuple[List[np.ndarray], int, int]:
+def _cluster(pts: np.ndarray, config: SegmentConfig,
+             warnings: List[str]) -> Tuple[List[np.ndarray], int, int, List[np.ndarray]]:
     """DBSCAN, split, merge and size filters on ``pts`` (N, 3) at ``config.eps`` (no adaptation).
 
-    Returns ``(instances (index arrays into pts), n_split, n_merged)``.
+    Returns ``(instances, n_split, n_merged, oversized)``: index arrays into pts of the instances
+    kept and of those dropped as larger than ``max_size``.
     """
     labels = dbscan_labels(pts, config.eps, config.min_points)
     instances: List[np.ndarray] = []
@@ -618,7 +627,8 @@ def _cluster(pts: np.ndarray, config: SegmentConfig, warnings: List[str]) -> Tup
     if config.enclosed_share > 0:
         instances, n_encl = merge_enclosed(pts, instances, config)
         n_merged += n_encl
-    return [i for i in instances if _keep(pts[i], config, warnings)], n_split, n_merged
+    oversized = [i for i in instances if len(i) >= config.min_cluster_points and _extent(pts[i]) > config.max_size]
+    return [i for i in instances if keep_instance(pts[i], config, warnings)], n_split, n_merged, oversized
 
 
 def _propagate(pts: np.ndarray, reps: np.ndarray, rep_instances: List[np.ndarray]) -> List[np.ndarray]:
@@ -653,10 +663,11 @@ def segment_instances(cloud: PointCloud, config: SegmentConfig = SegmentConfig()
         voxel = min(voxel_size_for_target(pts, config.max_points), config.eps / config.min_voxel_ratio)
         reps = voxel_representatives(pts, voxel)
         logger.debug("large cloud: clustering %d representatives (voxel %.3g) of %d points", len(reps), voxel, n)
-        rep_instances, n_split, n_merged = _cluster(pts[reps], config, warnings)
+        rep_instances, n_split, n_merged, rep_oversized = _cluster(pts[reps], config, warnings)
         instances = _propagate(pts, reps, rep_instances)
+        oversized = _propagate(pts, reps, rep_oversized)
     else:
-        instances, n_split, n_merged = _cluster(pts, config, warnings)
+        instances, n_split, n_merged, oversized = _cluster(pts, config, warnings)
     instances.sort(key=lambda a: int(a[0]))
     out = np.full(n, -1, np.int64)
     for i, idx in enumerate(instances):
@@ -666,7 +677,8 @@ def segment_instances(cloud: PointCloud, config: SegmentConfig = SegmentConfig()
         logger.warning(warnings[-1])
     logger.debug("segmented %d instances (%d from splits, %d merged) from %d points", len(instances), n_split,
                  n_merged, n)
-    return SegmentResult(instances, out, warnings, n_split, list(range(len(instances))), n_merged)
+    oversized = sorted((np.sort(i) for i in oversized), key=lambda a: int(a[0]))
+    return SegmentResult(instances, out, warnings, n_split, list(range(len(instances))), n_merged, oversized)
 
 
 def instances_from_attribute(cloud: PointCloud, name: str = "instance") -> SegmentResult:

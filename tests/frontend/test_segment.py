@@ -1,4 +1,6 @@
 """Instance segmentation on generated rooms; the split pass for touching objects; given labels."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -106,6 +108,26 @@ def test_oversized_cluster_is_split_not_dropped():
     # without the split the whole thing is one 3.8 m cluster, dropped
     off = segment_instances(PointCloud(pts), SegmentConfig(eps=0.08, adaptive_eps_factor=0.0, oversize_splits=0))
     assert len(off) == 0 and any("max_size" in w for w in off.warnings)
+    # ... and reported as the oversized cluster: every point of both tables and the strip
+    (over,) = off.oversized
+    np.testing.assert_array_equal(over, np.arange(len(pts)))
+    assert not seg.oversized
+
+
+def test_oversized_clusters_of_a_large_cloud_are_propagated_to_every_point():
+    pts, _ = _two_tables_and_a_strip()
+    rng = np.random.default_rng(3)
+    lone = sample_boxes(table_boxes(1.0, 2.5, w=0.8, d=0.6), 8000.0, rng)  # a table 1.2 m away from both
+    cloud = PointCloud(np.r_[pts, lone])
+    cfg = SegmentConfig(eps=0.08, adaptive_eps_factor=0.0, max_points=5_000)
+    seg = segment_instances(cloud, cfg)
+    (over,) = seg.oversized
+    assert len(seg) == 1 and np.all(seg.labels[over] == -1)
+    # slow reference: the points whose nearest representative lies in a dropped oversized cluster
+    full = segment_instances(cloud, replace(cfg, max_points=0))
+    (over_full,) = full.oversized
+    assert len(np.intersect1d(over, over_full)) >= 0.97 * len(over_full)
+    assert np.all(over < len(pts))  # none of the lone table's points
 
 
 def test_split_oversized_leaves_small_clusters_alone():

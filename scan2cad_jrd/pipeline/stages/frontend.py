@@ -17,9 +17,10 @@ Outputs (fixed names in each stage folder):
 * denoise: ``cloud.npz`` (kept points), ``frame.json``;
 * support: ``cloud.npz`` (floor, walls and ceiling removed), ``frame.json`` (planes too, and the
   support surfaces: the floor's height map and the table tops, gravity frame);
-* segment: ``objects/<NN>.npz`` per instance and ``objects.json`` (with ``mesh_segmentation`` on and
-  a ``faces`` output upstream, the read stage's mesh scan, the mesh's triangles are segmented: the
-  cloud's points are found among the read cloud's vertices by position);
+* segment: ``objects/<NN>.npz`` per instance and ``objects.json`` (with a ``faces`` output
+  upstream, the read stage's mesh scan, the mesh's triangles are segmented where DBSCAN makes a
+  cluster too large for one object (``oversize_mesh_fallback``, default) or everywhere
+  (``mesh_segmentation``): the cloud's points are found among the read cloud's vertices by position);
 * canonicalise: ``objects.json`` with each object's ``world_from_object`` (canonical → input frame,
   yaw 0: the pose stage turns it) and the surface it stands on (``support_kind``, ``support_z``,
   ``support_gap``, gravity frame; :mod:`scan2cad_jrd.frontend.object_support`).
@@ -234,7 +235,7 @@ class SegmentStage(Stage):
     def run(self, inputs: StageInputs, config: SegmentStepConfig, workspace) -> StageResult:
         cloud = _latest_cloud(inputs)
         frame = latest_frame(inputs)
-        mesh = scan_mesh(inputs, cloud) if config.mesh_segmentation else None
+        mesh = scan_mesh(inputs, cloud) if config.mesh_segmentation or config.oversize_mesh_fallback else None
         step = segment_step(cloud, frame, config, mesh)
         seg, instances = step.result, step.instances
         warnings = list(step.warnings)
