@@ -111,17 +111,19 @@ SWEEP = (None, 0.07, 0.05, 0.035)
 #: What was seen by looking at the contact sheet, with the run it was seen for (exported objects,
 #: matched furniture); printed only while a run gives the same counts (else: look again).
 LOOKED_AT = {
-    "counts": [4, 1],
+    "counts": [43, 5],
     "text": (
-        "What the picture shows (looked at on 2026-12-17, for a run with these counts): 21 of the 22 right-hand "
-        "panels are empty, the pipeline exported nothing that overlaps those objects. The scan crops are "
-        "recognisable: the bed (dark blue cover), the L-shaped couch, the bookshelf against the wall, four bar "
-        "stools (round seats; the reconstruction kept only pieces of their thin legs), the three bins, the desk, "
-        "the cabinets (three of the six are flat fronts of wall or kitchen cabinets with little depth), the TV (a "
-        "black, broken slab) and both nightstands. The one match, the low closed coffee table #34 (a dark box), "
-        "came out as a stretched nightstand-like cabinet on four splayed legs with a drawer handle: the proportions "
-        "are close (scan to mesh median 1.1 cm), the shape is not, and the result itself says \"no good match\" "
-        "(category unknown)."),
+        "What the picture shows (looked at on 2026-12-17, for a run with these counts): with the oversize mesh "
+        "fallback every one of the 22 right-hand panels now holds an exported mesh (before it, 21 were empty), but "
+        "none is the right kind of object and every result says \"no good match\" (category unknown). The five "
+        "matches: the low closed coffee table #34 (a dark box) as a nightstand-like cabinet on splayed legs with a "
+        "drawer handle; the bed #37 (dark blue cover) as a boxy armchair-sofa with arms; the tall flat cabinet #38 as "
+        "a tall open bookshelf; the small round trashcan #14 as a low bar with rounded ends; the bar stool #28 (round "
+        "seat, broken thin legs in the scan) as a tall open square bin. The misses are mostly pieces that hold "
+        "several objects or only part of one: trashcans #12 and #13 both overlap one tall bookshelf, the desk #7 and "
+        "cabinet #39 a flat wall-like panel, the couch #32 (L-shaped, IoU 0.49) a flat slab, the other stools tall "
+        "cabinets on legs or a round pedestal (#29, IoU 0.48), nightstand #49 a waste bin, the low cabinets #41 and "
+        "#42 lidded chests, the small table #35 and nightstand #50 (tiny scan crops) a panel and a tall cabinet."),
 }
 
 

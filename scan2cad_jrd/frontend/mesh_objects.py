@@ -38,7 +38,9 @@ Measured (segmentation alone; benchmarks/results/real_rooms.md and the brief's g
 check): on ScanNet scene0000_00 the region rules cut the mesh segmentation's objects from 93 to
 43, with 5/22 furniture found at IoU 0.5 (7/22 before; 12/22 with the unannotated vertices
 ignored); on 20 generated reconstructed rooms (meshes) 47/59 found in 145 pieces (46/59 in 247
-before; DBSCAN 52/59 in 75), so the segmentation stays off by default.
+before; DBSCAN 52/59 in 75), so the segmentation of the whole scan stays off by default; the
+segment step uses it by default only for the clusters DBSCAN finds too large for one object
+(``SegmentStepConfig.oversize_mesh_fallback``).
 
 Vertices in the gravity frame (Z up, floor at 0, metres).
 """

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import trimesh
 
 from scan2cad_jrd.demo import synthetic_room_scan
 from scan2cad_jrd.errors import InputError
@@ -20,6 +21,7 @@ from scan2cad_jrd.pipeline.runner import RunOptions, run_batch
 from scan2cad_jrd.pipeline.stages.frontend import read_frame
 from scan2cad_jrd.structures import PointCloud
 from scan2cad_jrd.testing.pipeline import write_pipeline
+from scan2cad_jrd.testing.voxel_meshes import box_union_mesh
 
 FRONT = ["read", "denoise", "support", "segment", "canonicalise"]
 QUIET = RunOptions(progress=False)
@@ -244,3 +246,21 @@ def test_process_scan_gives_what_the_stages_give(batch, item):
         np.testing.assert_array_equal(obj.world_from_canonical, e.world_from_object)
     frame = read_frame(item_dir / "work" / "03_support" / "frame.json")
     np.testing.assert_array_equal(res.frame.gravity_from_input, frame.gravity_from_input)
+
+
+def test_segment_stage_falls_back_to_the_mesh_for_an_oversized_cluster(tmp_path):
+    # two 0.8 m boxes touching through a thin bridge (one 1.8 m DBSCAN cluster, over max_size 1.5 m)
+    # and a separate box, written as a PLY mesh: the stage reads its faces and segments the cluster
+    v, f = box_union_mesh([((0.5, 0.5, 0.0), (1.3, 1.1, 0.8)), ((1.5, 0.5, 0.0), (2.3, 1.1, 0.8)),
+                           ((1.3, 0.75, 0.4), (1.5, 0.85, 0.45)), ((0.5, 2.0, 0.0), (1.0, 2.4, 0.5))], 0.05)
+    (tmp_path / "scans").mkdir()
+    trimesh.Trimesh(v, f, process=False).export(tmp_path / "scans" / "room.ply")
+    counts = {}
+    for on in (False, True):
+        pipe = write_pipeline(tmp_path / f"p{on}.toml", ["read", "segment"],
+                              {"segment": {"oversize_mesh_fallback": on, "cluster": {"max_size": 1.5}}})
+        res = run_batch([tmp_path / "scans"], tmp_path / f"out{on}", pipeline=pipe, options=QUIET)
+        assert res.ok, res.statuses[0].error
+        seg = next(s.summary for s in res.statuses[0].stages if s.name == "segment")
+        counts[on] = (seg["method"], seg["n_objects"])
+    assert counts == {False: ("dbscan", 1), True: ("dbscan+mesh", 3)}
