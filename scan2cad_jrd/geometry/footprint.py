@@ -13,6 +13,10 @@ angle therefore takes, among the hull-edge directions whose rectangle is within 
 the least area, the one whose rectangle's sides carry the most points (within ``support`` of the
 rectangle's diagonal from a side): the legs of an L lie on the sides of their rectangle, not on
 those of the hypotenuse's.
+
+Why not OpenCV's ``cv2.minAreaRect``: it returns the single least-area rectangle, and which of two
+tied rectangles it returns is decided by noise; the tie-break above needs the rectangle of every
+hull-edge direction, which is a few batched numpy lines over scipy's ``ConvexHull``.
 """
 from __future__ import annotations
 
