@@ -55,8 +55,8 @@ from scan2cad_jrd.models.confidence import (CategorySizes, ConfidenceConfig, cat
 from scan2cad_jrd.models.faiss_index import FaissConfig, FaissIndex
 from scan2cad_jrd.models.inference import SourceEmbeddings, deform, retrieve
 from scan2cad_jrd.models.loading import LoadedModel, PreparedSources, load_model
-from scan2cad_jrd.models.test_time_fit import (FitProblem, TestTimeFitConfig, best_in_groups, evaluate_shapes,
-                                               fit_pairs, hint_viewpoints, prescreen, problem_rows, subsample_batch,
+from scan2cad_jrd.models.test_time_fit import (FitProblem, TestTimeFitConfig, best_in_groups, close_to_best,
+                                               evaluate_shapes, fit_pairs, hint_viewpoints, prescreen, problem_rows, subsample_batch,
                                                take_rows, yaw_starts)
 from scan2cad_jrd.structures import CandidateFit, ObjectResult
 from scan2cad_jrd.structures._checks import as_array
@@ -602,8 +602,9 @@ class Fitter:
         pre-screen (:func:`~scan2cad_jrd.models.test_time_fit.prescreen`) keeps the best
         ``starts_kept`` starts per candidate for the full fit (by the score and the stretch of the
         network's deformation; not by the size prior, which on generated rooms preferred the
-        quarter-turned starts whose deformation happened to have a plausible size), and the
-        candidate keeps its best fitted start. Each result records every candidate's score (``candidates``, best first;
+        quarter-turned starts whose deformation happened to have a plausible size) — plus the
+        given frame's start when its pre-screen is within ``given_start_margin`` of the best — and
+        the candidate keeps its best fitted start. Each result records every candidate's score (``candidates``, best first;
         ``runners_up`` in the same order) and the fit figures ``test_time_score``,
         ``test_time_steps``, ``test_time_start_deg`` (the chosen start's turn of the points),
         ``test_time_starts`` (starts tried), ``test_time_yaw_deg`` (the fit's own yaw change from
@@ -658,9 +659,14 @@ class Fitter:
         if e_n > t_n:
             prior = np.where(ids.reshape(-1)[group] >= 0, 0.0, np.inf)  # padding never kept
             rows, key = prescreen(problem, torch.from_numpy(ent_start_a[owner]), torch.from_numpy(group), cfg, prior)
+            pair_start = ent_start_a[owner]
             if cfg.shared_start:  # every candidate from the object's best starts (over all its pairs)
                 entries = owner[best_in_groups(key, obj_of, cfg.starts_kept)]
+                entries = np.union1d(entries, owner[close_to_best(key, obj_of, pair_start, cfg.given_start_margin)])
                 rows = torch.from_numpy(np.flatnonzero(np.isin(owner, entries) & np.isfinite(prior)).astype(np.int64))
+            else:  # each candidate's best starts, and its given frame's when that is close
+                close = close_to_best(key, group, pair_start, cfg.given_start_margin)
+                rows = torch.from_numpy(np.union1d(rows.numpy(), np.flatnonzero(close & np.isfinite(prior))).astype(np.int64))
             if k > cfg.k:  # category candidates: the cfg.k best candidates (by their best start) go on
                 rn0 = rows.numpy()
                 best_start = best_in_groups(key[rn0], group[rn0], 1)

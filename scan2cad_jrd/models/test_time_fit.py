@@ -100,6 +100,12 @@ class TestTimeFitConfig:
     given frame's start is kept over another start unless the other's pre-screen score is lower by
     more than this share (a tie between a box's front and back goes to the pose stage's choice).
     With ``quarter_turns`` and ``footprint_starts`` off there is one start: the given frame.
+    given_start_margin : the given frame's start also goes on to the full fit (beside the kept
+    starts) whenever its best pre-screen key is within this much (log units, after
+    ``start_margin``) of the best key (:func:`close_to_best`), and the full fit chooses: the
+    pre-screen of the network's unfitted shape cannot tell near-ties apart (on generated rooms a
+    stool whose pose-stage frame fitted best was moved a quarter turn on a pre-screen lead of 3 %,
+    and its best candidate fitted twice as badly from there); inf: always, 0: never unless best.
     start_stretch_weight : the pre-screen key also counts ``start_stretch_weight *``
     :func:`stretch` of the start's network-deformed shape (how far its bounding box's proportions
     moved from the source's own): the deformation can stretch a source turned a quarter off until
@@ -148,6 +154,7 @@ class TestTimeFitConfig:
     start_merge_deg: float = 5.0
     starts_kept: int = 1
     start_margin: float = 0.05
+    given_start_margin: float = 0.1
     start_stretch_weight: float = 1.0
     shared_start: bool = True
     category_candidates: bool = False
@@ -166,9 +173,9 @@ class TestTimeFitConfig:
         if not all(v >= 0 for v in weights):
             raise ValueError("weights, tolerance, pose bounds and support_gap must be >= 0")
         if self.starts_kept < 1 or not 0 <= self.start_merge_deg < 45 or self.start_margin < 0 \
-                or self.start_stretch_weight < 0:
-            raise ValueError("need starts_kept >= 1, 0 <= start_merge_deg < 45, start_margin >= 0 and "
-                             "start_stretch_weight >= 0")
+                or self.start_stretch_weight < 0 or not self.given_start_margin >= 0:
+            raise ValueError("need starts_kept >= 1, 0 <= start_merge_deg < 45, start_margin >= 0, "
+                             "start_stretch_weight >= 0 and given_start_margin >= 0")
         if self.viewpoint_hint not in VIEWPOINT_HINTS:
             raise ValueError(f"viewpoint_hint must be one of {VIEWPOINT_HINTS}, got {self.viewpoint_hint!r}")
         if not -90 < self.hint_elevation_deg < 90:
@@ -528,6 +535,23 @@ def best_in_groups(key: np.ndarray, group: np.ndarray, n: int) -> np.ndarray:
     return np.sort(keep).astype(np.int64)
 
 
+def close_to_best(key: np.ndarray, group: np.ndarray, start_index: np.ndarray, margin: float) -> np.ndarray:
+    """(B,) bool: the rows with ``start_index`` (B,) 0 (the given frame) of the groups (``group``
+    (B,) int64) whose lowest given-frame ``key`` (B,) float64 is at most ``margin`` above the
+    group's lowest key (a non-finite key is never close)."""
+    key, group = np.asarray(key, np.float64), np.asarray(group, np.int64)
+    given = np.asarray(start_index) == 0
+    if len(key) == 0:
+        return np.zeros(0, bool)
+    _, g = np.unique(group, return_inverse=True)
+    best = np.full(g.max() + 1, np.inf)
+    np.minimum.at(best, g, np.where(np.isfinite(key), key, np.inf))
+    best_given = np.full(g.max() + 1, np.inf)
+    np.minimum.at(best_given, g, np.where(given & np.isfinite(key), key, np.inf))
+    ok = np.isfinite(best_given) & (best_given <= best + margin)
+    return given & np.isfinite(key) & ok[g]
+
+
 def prescreen(problem: FitProblem, start_index: torch.Tensor, group: torch.Tensor, config: TestTimeFitConfig,
               prior: Optional[np.ndarray] = None):
     """``(rows (R,) int64 sorted, key (B,) float64)``: the rows of ``problem`` to fit fully — per
@@ -565,5 +589,5 @@ def problem_rows(problem: FitProblem, rows: torch.Tensor) -> FitProblem:
 
 __all__ = ["VIEWPOINT_HINTS", "TestTimeFitConfig", "FitProblem", "FitOutcome", "rotation_z_torch", "subsample_batch",
            "hint_viewpoints", "scene_viewpoint",
-           "symmetry_partners", "shape_terms", "evaluate_shapes", "fit_pairs", "take_rows", "yaw_starts", "best_in_groups", "stretch", "prescreen",
+           "symmetry_partners", "shape_terms", "evaluate_shapes", "fit_pairs", "take_rows", "yaw_starts", "best_in_groups", "close_to_best", "stretch", "prescreen",
            "problem_rows"]

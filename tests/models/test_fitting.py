@@ -373,6 +373,38 @@ def test_test_time_fit_batched_equals_alone_and_records_its_candidates(small, sc
         Fitter(fitter.model, db, FittingConfig(k=3)).test_time_fit(objs, posed)
 
 
+def _rank_keys(result, cfg: TestTimeFitConfig) -> dict:
+    return {c.source_id: np.log(c.score) + cfg.size_prior_weight * c.figures["size_d2"] / 2 for c in result.candidates}
+
+
+def test_test_time_fit_that_keeps_the_given_start_is_never_worse_than_the_one_start_fit(small):
+    """With ``given_start_margin`` inf the given frame's start always goes on to the full fit beside
+    the pre-screen's choice, so every candidate's rank key is at most the one-start fit's (the pairs
+    fit as they fit alone). On these two scans the pre-screen alone (margin 0, the rule before)
+    moves the best candidate to a start that fits worse than the one-start fit."""
+    path, db = small
+    base = TestTimeFitConfig(k=3, steps=12, n_fit_points=128)
+    one = dataclasses.replace(base, quarter_turns=False, footprint_starts=False)
+    keep = dataclasses.replace(base, given_start_margin=float("inf"))
+    before = dataclasses.replace(base, given_start_margin=0.0)
+    model = load_model(path)
+    fitters = {name: Fitter(model, db, FittingConfig(k=3, n_points=256, test_time_fit=c))
+               for name, c in (("one", one), ("keep", keep), ("before", before))}
+    scans = [_partial_scan("table", 904, 30.0, [0.0, 0.0, 0.0]), _partial_scan("cabinet", 905, 0.0, [1.0, 0.0, 0.0])]
+    objs = [FitObject.from_points(p, np.eye(4), instance=i) for i, p in enumerate(scans)]
+    posed = fitters["one"].pose(objs)
+    got = {name: f.test_time_fit(objs, posed) for name, f in fitters.items()}
+    for r_one, r_before in zip(got["one"], got["before"]):
+        assert min(_rank_keys(r_before, before).values()) > min(_rank_keys(r_one, one).values()) + 0.05
+    for r_one, r_keep in zip(got["one"], got["keep"]):
+        k_one, k_keep = _rank_keys(r_one, one), _rank_keys(r_keep, keep)
+        assert set(k_one) == set(k_keep)
+        for sid in k_one:
+            assert k_keep[sid] <= k_one[sid] + 1e-4
+        assert min(k_keep.values()) <= min(k_one.values()) + 1e-4
+        assert r_keep.fit["test_time_starts"] > 1
+
+
 def test_prepared_sources_know_their_sizes_in_metres(small):
     """The size statistics' input: each source's extents in its ingest units (canonical extent times
     the normalisation scale its meta records), read by ``SourceDatabase.metas`` without the arrays."""

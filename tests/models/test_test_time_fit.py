@@ -23,7 +23,7 @@ from scan2cad_jrd.geometry.free_space import DepthMapConfig, build_depth_maps, f
 from scan2cad_jrd.models.confidence import (FEATURES, ConfidenceConfig, category_sizes, confidence, fit_logistic,
                                             scan_size_warning, size_d2, verdict)
 from scan2cad_jrd.frontend.objects import canonicalize
-from scan2cad_jrd.models.test_time_fit import (FitProblem, TestTimeFitConfig, evaluate_shapes, best_in_groups, fit_pairs, prescreen,
+from scan2cad_jrd.models.test_time_fit import (FitProblem, TestTimeFitConfig, evaluate_shapes, best_in_groups, close_to_best, fit_pairs, prescreen,
                                                problem_rows, rotation_z_torch, scene_viewpoint, stretch, yaw_starts)
 from scan2cad_jrd.structures.source_batch import collate_sources
 from scan2cad_jrd.training.sampling import box_source_geometry
@@ -194,7 +194,8 @@ def test_scene_viewpoint_hint():
 
 
 def test_config_rejects_bad_values():
-    for bad in ({"k": 0}, {"robust_scale": 0.0}, {"viewpoint_hint": "behind"}, {"free_space_weight": -1.0}):
+    for bad in ({"k": 0}, {"robust_scale": 0.0}, {"viewpoint_hint": "behind"}, {"free_space_weight": -1.0},
+                {"given_start_margin": -0.1}, {"given_start_margin": float("nan")}):
         with pytest.raises(ValueError):
             TestTimeFitConfig(**bad)
     with pytest.raises(ValueError):
@@ -267,6 +268,37 @@ def test_best_in_groups_keeps_the_lowest_keys_of_each_group():
     assert best_in_groups(key, group, 1).tolist() == [1, 5, 6]
     assert best_in_groups(key, group, 2).tolist() == [1, 2, 3, 5, 6]  # inf never kept
     assert best_in_groups(np.zeros(3), np.zeros(3, np.int64), 2).tolist() == [0, 1]  # ties: the lower index
+
+
+def _close_to_best_reference(key, group, start, margin):
+    """Loop reference of close_to_best."""
+    out = np.zeros(len(key), bool)
+    for i in range(len(key)):
+        same = group == group[i]
+        given = same & (start == 0) & np.isfinite(key)
+        if start[i] == 0 and np.isfinite(key[i]) and given.any():
+            out[i] = key[given].min() <= key[same & np.isfinite(key)].min() + margin
+    return out
+
+
+def test_close_to_best_keeps_the_given_start_of_near_ties_only():
+    # group 0: given start 0.05 behind the best (close at 0.1); group 1: 0.5 behind (not close);
+    # group 2: the given start is the best; group 3: its given start is not finite (never kept)
+    key = np.array([-6.85, -6.90, -6.0, -5.0, -5.5, -4.0, -3.0, np.inf, -2.0])
+    group = np.array([0, 0, 0, 1, 1, 2, 2, 3, 3])
+    start = np.array([0, 3, 1, 0, 2, 0, 1, 0, 1])
+    got = close_to_best(key, group, start, 0.1)
+    assert got.tolist() == [True, False, False, False, False, True, False, False, False]
+    assert close_to_best(key, group, start, np.inf).tolist() == [True, False, False, True, False, True, False,
+                                                                 False, False]
+    assert close_to_best(key, group, start, 0.0).tolist() == [False, False, False, False, False, True, False,
+                                                              False, False]
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        n = int(rng.integers(1, 30))
+        k = np.where(rng.random(n) < 0.1, np.inf, rng.normal(size=n))
+        g, st, m = rng.integers(0, 5, n), rng.integers(0, 3, n), float(rng.uniform(0, 1))
+        np.testing.assert_array_equal(close_to_best(k, g, st, m), _close_to_best_reference(k, g, st, m))
 
 
 def test_stretch_is_zero_for_a_uniform_scale_and_known_for_swapped_proportions():
