@@ -18,7 +18,8 @@ gravity frame of the room (Z up, floor at 0, metres). Each object is fitted by t
   (no free-space term);
 * **fit** — the pipeline's default now: the same with the default yaw starts (the pose stage's yaw,
   its quarter turns and the footprint's minimum-area-rectangle orientation with its quarter turns,
-  pre-screened, the best start per candidate fitted);
+  pre-screened, the best start per candidate fitted, plus the pose stage's start when its
+  pre-screen is within ``given_start_margin`` of the best);
 * **fit_cats** (only with ``--category-candidates``) — "fit" with ``TestTimeFitConfig(category_candidates=True)``: the nearest source of
   every category the 5 candidates lack joins the pre-screen, the best 5 are fitted;
 * **scene_hint** — the same with the viewpoint hint for room scans (``scene_viewpoint``: 1.5 m above
