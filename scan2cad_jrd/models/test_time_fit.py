@@ -104,8 +104,10 @@ class TestTimeFitConfig:
     starts) whenever its best pre-screen key is within this much (log units, after
     ``start_margin``) of the best key (:func:`close_to_best`), and the full fit chooses: the
     pre-screen of the network's unfitted shape cannot tell near-ties apart (on generated rooms a
-    stool whose pose-stage frame fitted best was moved a quarter turn on a pre-screen lead of 3 %,
-    and its best candidate fitted twice as badly from there); inf: always, 0: never unless best.
+    stool whose pose-stage frame fitted best was moved a quarter turn on a pre-screen lead of 0.026
+    after ``start_margin``, and its best candidate fitted twice as badly from there; 0.1 and 0.25
+    gave the same results, inf — always — let quarter-turned tables keep the pose stage's wrong
+    frame); 0: only when it is the best.
     start_stretch_weight : the pre-screen key also counts ``start_stretch_weight *``
     :func:`stretch` of the start's network-deformed shape (how far its bounding box's proportions
     moved from the source's own): the deformation can stretch a source turned a quarter off until
