@@ -111,19 +111,21 @@ SWEEP = (None, 0.07, 0.05, 0.035)
 #: What was seen by looking at the contact sheet, with the run it was seen for (exported objects,
 #: matched furniture); printed only while a run gives the same counts (else: look again).
 LOOKED_AT = {
-    "counts": [43, 5],
+    "counts": [42, 4],
     "text": (
-        "What the picture shows (looked at on 2026-12-17, for a run with these counts): with the oversize mesh "
-        "fallback every one of the 22 right-hand panels now holds an exported mesh (before it, 21 were empty), but "
-        "none is the right kind of object and every result says \"no good match\" (category unknown). The five "
-        "matches: the low closed coffee table #34 (a dark box) as a nightstand-like cabinet on splayed legs with a "
-        "drawer handle; the bed #37 (dark blue cover) as a boxy armchair-sofa with arms; the tall flat cabinet #38 as "
-        "a tall open bookshelf; the small round trashcan #14 as a low bar with rounded ends; the bar stool #28 (round "
-        "seat, broken thin legs in the scan) as a tall open square bin. The misses are mostly pieces that hold "
-        "several objects or only part of one: trashcans #12 and #13 both overlap one tall bookshelf, the desk #7 and "
-        "cabinet #39 a flat wall-like panel, the couch #32 (L-shaped, IoU 0.49) a flat slab, the other stools tall "
-        "cabinets on legs or a round pedestal (#29, IoU 0.48), nightstand #49 a waste bin, the low cabinets #41 and "
-        "#42 lidded chests, the small table #35 and nightstand #50 (tiny scan crops) a panel and a tall cabinet."),
+        "What the picture shows (looked at on 2026-12-17, for a run with these counts): every one of the 22 "
+        "right-hand panels holds an exported mesh (before the oversize mesh fallback, 21 were empty), but none is "
+        "the right kind of object and every result says \"no good match\" (category unknown). The four matches: "
+        "the bar stool #28 (round seat, thin broken legs in the scan) as a tall open square bin; the low closed "
+        "table #34 (a dark box) as a closed cabinet on a short foot; the bed #37 (dark blue cover) as a boxy "
+        "armchair with arms; the tall flat cabinet #38 as a tall closed box. The misses are mostly pieces that "
+        "hold several objects or only part of one: trashcans #12 and #13 both overlap one tall bookshelf, "
+        "trashcan #14 and the small table #35 a wide bookshelf, the desk #7 a closed box, the couch #32 "
+        "(L-shaped, IoU 0.49) a low coffee table, the other stools a round bin, a rounded cabinet and a tall "
+        "cabinet on legs, nightstand #49 a low bookshelf, the low cabinets #41 and #42 lidded chests and #43 a "
+        "cabinet of drawers. The scan crops themselves are partial (ScanNet leaves stool legs and cabinet sides "
+        "unannotated or unseen), and small objects come out as tall shelves: the retrieval does not hold the "
+        "object's proportions on these real crops."),
 }
 
 
