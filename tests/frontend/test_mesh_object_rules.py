@@ -119,3 +119,28 @@ def test_config_rejects_out_of_range_values():
         MeshObjectConfig(footprint_overlap=0.0)
     with pytest.raises(ValueError):
         MeshObjectConfig(rounds=-1)
+
+
+def test_small_rule_joins_small_regions_to_a_neighbour_and_only_them():
+    """Every other merge rule off: a 10 x 15 x 15 cm knob on a box's side is cut into segments of a
+    few vertices each; with the small rule they all join one region of the box, the box's own
+    faces (more than ``small_points`` vertices each) stay apart; without it the knob's faces stay
+    objects of their own."""
+    knob = ((1.1, 0.65, 0.25), (1.2, 0.8, 0.4))
+    v, f = _mesh([A, knob])
+    segs = over_segment(v, f, config=FINE)
+    limits = SegmentConfig(min_cluster_points=1, min_size=0.01)
+    only_small = dict(clutter_size=0.0, convex_fraction=2.0, rest_tolerance=-1.0, footprint_overlap=2.0,
+                      seam_fraction=2.0)
+    sizes = {}
+    for small in (100, 0):
+        objs = segment_objects(v, segs, v[:, 2] <= 0.01, MeshObjectConfig(small_points=small, **only_small), limits)
+        inst = [set(i.tolist()) for i in objs.instances]
+        sizes[small] = sorted(len(o) for o in inst)
+        (knob_objects,) = _split(v, inst, [[knob]])
+        if small:
+            assert len(knob_objects) == 1, sizes  # the whole knob in one object, with a box face
+            assert min(sizes[small]) >= small, sizes  # nothing small left on its own
+        else:
+            assert len(knob_objects) >= 2 and min(sizes[small]) < 100, sizes
+    assert len(sizes[100]) < len(sizes[0])
