@@ -683,10 +683,9 @@ class Fitter:
         size_r = self._candidate_size_d2(out.params.double().numpy(), flat[rn], scene.metres[owner[rn]])
         key_r = np.log(np.maximum(score_r, 1e-30)) + cfg.size_prior_weight * size_r / 2.0
         # each candidate's best fitted start (its row among the fitted ones)
-        order_r = np.lexsort((key_r, group[rn]))
-        first = np.r_[True, np.diff(group[rn][order_r]) != 0]
+        picked = best_in_groups(key_r, group[rn], 1)
         best_row = np.full(t_n * k, -1, np.int64)
-        best_row[group[rn][order_r][first]] = order_r[first]
+        best_row[group[rn][picked]] = picked
         score = np.where(best_row >= 0, score_r[np.maximum(best_row, 0)], np.inf).reshape(t_n, k)
         rank_key = np.where(best_row >= 0, key_r[np.maximum(best_row, 0)], np.inf).reshape(t_n, k)
         size = np.where(best_row >= 0, size_r[np.maximum(best_row, 0)], 0.0).reshape(t_n, k)
