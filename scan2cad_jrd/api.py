@@ -41,7 +41,8 @@ from scan2cad_jrd.frontend.process import process_scan as frontend_process_scan
 from scan2cad_jrd.frontend.units import UNIT_TO_METRES
 from scan2cad_jrd.models.confidence import ConfidenceConfig, scan_size_warning
 from scan2cad_jrd.io.atomic import atomic_path, write_json_atomic
-from scan2cad_jrd.models.fitting import FitObject, Fitter, FittingConfig
+from scan2cad_jrd.models.fit_object import FitObject
+from scan2cad_jrd.models.fitting import Fitter, FittingConfig
 from scan2cad_jrd.models.image_fit import ImageFit
 from scan2cad_jrd.models.image_fit import fit_image as _fit_image
 from scan2cad_jrd.models.loading import LoadedModel

@@ -38,7 +38,8 @@ from scan2cad_jrd.geometry.direct_optimization import DOConfig
 from scan2cad_jrd.geometry.transforms import apply_transform
 from scan2cad_jrd.models.confidence import ConfidenceConfig
 from scan2cad_jrd.models.default import DEFAULT_MODEL
-from scan2cad_jrd.models.fitting import FitObject, Fitter, FittingConfig
+from scan2cad_jrd.models.fit_object import FitObject
+from scan2cad_jrd.models.fitting import Fitter, FittingConfig
 from scan2cad_jrd.models.test_time_fit import TestTimeFitConfig, scene_viewpoint
 from scan2cad_jrd.pipeline.artifacts import ResultEntry, read_cloud, read_objects, read_results, write_results
 from scan2cad_jrd.pipeline.stage import Stage, StageInputs, StageResult
