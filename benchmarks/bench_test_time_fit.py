@@ -46,7 +46,10 @@ Calibration of the confidence (``models.confidence``): the features of every fit
 variant (natural retrieval) plus, as wrong matches, the same objects fitted with a wrong category
 hint (retrieval restricted to another category's sources); label = category right. The logistic
 weights (ridge ``RIDGE``) are fitted on the rooms with even seeds and evaluated on the odd ones
-(and refitted on all: the weights printed at the end, which ``ConfidenceConfig`` uses).
+(and refitted on all: the weights printed at the end). ``ConfidenceConfig`` no longer takes these:
+they flagged 84 % of the objects the pipeline found in rooms, most of them rightly retrieved,
+because this set's wrong matches are forced, not the pipeline's; it is calibrated on the
+pipeline's own exports by ``calibrate_confidence.py``.
 """
 from __future__ import annotations
 

@@ -15,7 +15,7 @@ sys.path.insert(0, str(ROOT))
 
 from scan2cad_jrd.io.atomic import write_text_atomic  # noqa: E402
 
-ORDER = ["synth_shapes", "scanner", "database", "ingest", "deformation", "contact_floor", "ido", "default_model", "bundled_model_tables", "paper_tables", "source_codes", "zero_shot", "image_cage_timing", "image_cage_tables", "frontend", "floor", "yaw", "test_time_fit", "reconstructed_rooms", "real_rooms", "real_cad", "retrieval_index", "scale", "photos", "pipeline", "cli_startup", "reliability"]
+ORDER = ["synth_shapes", "scanner", "database", "ingest", "deformation", "contact_floor", "ido", "default_model", "bundled_model_tables", "paper_tables", "source_codes", "zero_shot", "image_cage_timing", "image_cage_tables", "frontend", "floor", "yaw", "test_time_fit", "confidence_calibration", "reconstructed_rooms", "real_rooms", "real_cad", "retrieval_index", "scale", "photos", "pipeline", "cli_startup", "reliability"]
 
 HEADER = """# Benchmarks
 

@@ -13,9 +13,9 @@ Per object, from the fitted shape (canonical units: the scanned object's diagona
 
 The confidence is a logistic model of these features, ``σ(w · [1, cov@0.02, cov@0.05,
 violating_share, size_d2, log_chamfer])``, whose weights were fitted on generated scans with known
-truth (right vs wrong category; ``benchmarks/bench_test_time_fit.py`` prints the fit and its
-calibration). An object whose confidence is below ``ok_threshold`` is "no good match": its
-category is reported as "unknown" instead of a confident wrong one. A scan whose objects are all
+truth (the default pipeline's exports from generated rooms, right vs wrong category;
+``benchmarks/calibrate_confidence.py`` fits them and writes the calibration). An object whose
+confidence is below ``ok_threshold`` is "no good match": its category is reported as "unknown" instead of a confident wrong one. A scan whose objects are all
 implausibly sized for every category (``size_d2`` above ``implausible_size_d2`` for each) gets a
 warning (:func:`scan_size_warning`): wrong units are the usual cause; :func:`plausible_scale` gives
 the uniform factor that would make an object most plausible for a category.
@@ -32,19 +32,25 @@ FEATURES = ("coverage@0.02", "coverage@0.05", "violating_share", "size_d2", "log
 
 @dataclass(frozen=True)
 class ConfidenceConfig:
-    """weights : logistic weights of ``[1, *FEATURES]`` (calibrated on generated rooms by
-    ``benchmarks/bench_test_time_fit.py``, ridge 1.0, on the pipeline's default fits — no cameras,
-    so the free-space share is 0 there and its weight too: 78 fits, 31 right; held out, "ok" was
-    right for 77 % and 88 % of the wrong matches were flagged "no good match"; checked again on the
-    retrained 9-category bundled model, 24 rooms / 61 natural fits: "ok" right for 81 %, 77 % of the
-    wrong ones flagged, while the weights refitted on those fits flagged more for a precision of 83 %,
-    so these stay); ok_threshold : confidence below this is "no good match";
+    """weights : logistic weights of ``[1, *FEATURES]``, calibrated on what the default pipeline
+    exports from generated rooms (``benchmarks/calibrate_confidence.py``, ridge 1.0; 16 rooms of 4
+    depth views and the same 16 as TSDF-reconstructed meshes, seeds 1000-1015, disjoint from the
+    benchmarks' 0-19; 119 exported objects, front-end fragments and wall pieces included, label =
+    matched to a truth object with the source's category right, 53 right). Held out (weights fitted
+    on the even rooms, scored on the odd ones): "ok" right for 60 %, 88 % of the right ones "ok",
+    60 % of the wrong ones flagged, Brier 0.168; the weights before (fitted by
+    ``bench_test_time_fit.py`` on objects cut out by true labels plus artificially wrong category
+    hints) flagged 84 % of the found objects, 97 % of the wrong ones but also 75 % of the right ones
+    (Brier 0.197). The pipeline's scans carry no cameras, so the free-space share is 0 in the set and
+    its weight too. Extra features (mesh→scan precision at 2 %, log point count, log size) did not
+    lower the held-out Brier score (0.164-0.171); ok_threshold : confidence below this is "no
+    good match";
     size_min_log_std : floor of a category's log-size spread (a category of near-identical sources
     would otherwise call every real object implausible); implausible_size_d2 : ``size_d2`` above
     this is implausible for a category; coverage_thresholds : the coverage distances (fractions
     of the object's diagonal), matching the first two features."""
 
-    weights: Tuple[float, ...] = (-9.1, 1.18, 0.394, 0.0, -0.399, -2.49)
+    weights: Tuple[float, ...] = (-2.37, 0.817, 0.0526, 0.0, -0.291, -0.837)
     ok_threshold: float = 0.5
     size_min_log_std: float = 0.15
     implausible_size_d2: float = 9.0
