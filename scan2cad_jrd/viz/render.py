@@ -4,7 +4,9 @@
 casts one ray per pixel (optionally several, then box-filters them down) with
 ``open3d.t.geometry.RaycastingScene`` and shades each hit with a key light from above-left of the
 camera, a weak fill light and ambient light, on a white background. ``render_views`` renders one
-scene from several cameras with one ray-casting scene (one BVH build).
+scene from several cameras with one ray-casting scene (one BVH build). Rays are cast only for
+the pixels the geometry may cover (:func:`footprint`, a conservative bound from the projected
+triangles); every other pixel is the background, so the image is the same as casting every ray.
 """
 from __future__ import annotations
 
@@ -130,12 +132,10 @@ def render_views(
     ss = max(1, int(config.supersample))
     w, h = width * ss, height * ss
     if background_image is not None:
-        back = np.asarray(background_image)
-        if back.shape != (height, width, 3) or back.dtype != np.uint8:
-            raise ValueError(f"background_image must be ({height}, {width}, 3) uint8, got {back.shape} {back.dtype}")
-        background = np.repeat(np.repeat(back.astype(np.float64) / 255.0, ss, axis=0), ss, axis=1)
-    else:
-        background = np.broadcast_to(np.asarray(config.background, np.float64) / 255.0, (h, w, 3))
+        background_image = np.asarray(background_image)
+        if background_image.shape != (height, width, 3) or background_image.dtype != np.uint8:
+            raise ValueError(f"background_image must be ({height}, {width}, 3) uint8, got "
+                             f"{background_image.shape} {background_image.dtype}")
     checked = [m for m in checked if len(m[1])]
     scene = None
     if checked:
@@ -149,31 +149,108 @@ def render_views(
         scene.add_triangles(o3d.core.Tensor(verts), o3d.core.Tensor(tris))
         LOG.debug("rendering %d triangles of %d meshes with %d x %d rays from %d camera(s)", len(tris), len(checked),
                   w, h, len(cameras))
+    base = _background_pixels(config, background_image, height, width, ss)
+    back_sub = None if background_image is None else background_image.astype(np.float64) / 255.0
     images = []
     for camera in cameras:
-        img = background.copy()
-        if scene is not None:
+        if scene is None:
+            images.append(base.copy())
+            continue
+        rows, cols = np.nonzero(footprint(verts, tris, camera, width, height, ss))
+        # every ray of a pixel the geometry may cover, its ss x ss sub-pixels in row-major order
+        sub_r = (rows[:, None] * ss + np.arange(ss)[None, :])[:, :, None]
+        sub_c = (cols[:, None] * ss + np.arange(ss)[None, :])[:, None, :]
+        sub_r, sub_c = np.broadcast_arrays(sub_r, sub_c)
+        rays = camera_rays_at(camera, w, h, sub_r.ravel(), sub_c.ravel())
+        n_sub = ss * ss
+        if back_sub is None:
+            vals = np.empty((len(rays), 3), np.float64)
+            vals[:] = np.asarray(config.background, np.float64) / 255.0
+        else:
+            vals = np.repeat(back_sub[rows, cols], n_sub, axis=0)
+        if len(rays):
             eye = np.asarray(camera.eye, np.float64)
             target = np.asarray(camera.target, np.float64)
-            rays = camera_rays(camera, w, h)
             ans = scene.cast_rays(o3d.core.Tensor(rays), nthreads=int(config.n_threads))
             hit = np.isfinite(ans["t_hit"].numpy())
             if hit.any():
-                dirs = rays[..., 3:][hit].astype(np.float64)
+                dirs = rays[:, 3:][hit].astype(np.float64)
                 dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
                 nrm = ans["primitive_normals"].numpy()[hit].astype(np.float64)
-                nrm *= -np.sign(np.einsum("ij,ij->i", nrm, dirs))[:, None]  # face the viewer
+                facing = np.einsum("ij,ij->i", nrm, dirs)
+                nrm *= -np.sign(facing)[:, None]  # face the viewer
                 key = _camera_to_world(eye, target, np.asarray(camera.up, np.float64),
                                        np.asarray(config.key_light, np.float64))
                 lam = np.clip(nrm @ key, 0.0, None)
-                fill = np.clip(-np.einsum("ij,ij->i", nrm, dirs), 0.0, None)
+                # -(flipped normal · dir), i.e. |normal · dir| exactly: the flip only negates terms
+                fill = np.abs(facing)
                 shade = config.ambient + (1.0 - config.ambient - config.fill) * lam + config.fill * fill
                 prim = ans["primitive_ids"].numpy()[hit].astype(np.int64)
-                img[hit] = np.clip(colours[face_mesh[prim]] * shade[:, None], 0.0, 1.0)
-        if ss > 1:
-            img = box_downsample(img, ss)
-        images.append(np.round(img * 255.0).astype(np.uint8))
+                vals[hit] = np.clip(colours[face_mesh[prim]] * shade[:, None], 0.0, 1.0)
+        # the box filter of :func:`box_downsample`, same summation order, on the covered pixels only
+        vals = vals.reshape(len(rows), n_sub, 3)
+        acc = np.zeros((len(rows), 3), np.float64)
+        for k in range(n_sub):
+            acc += vals[:, k]
+        img = base.copy()
+        img[rows, cols] = np.round((acc / n_sub if ss > 1 else acc) * 255.0).astype(np.uint8)
+        images.append(img)
     return images
+
+
+def _background_pixels(config: RenderConfig, background_image: Optional[np.ndarray], height: int, width: int,
+                       ss: int) -> np.ndarray:
+    """(height, width, 3) uint8: the image where no ray hits (the background, box-filtered as a
+    render of nothing would be)."""
+    if background_image is None:
+        block = np.broadcast_to(np.asarray(config.background, np.float64) / 255.0, (ss, ss, 3))
+        one = box_downsample(block, ss) if ss > 1 else block
+        return np.broadcast_to(np.round(one * 255.0).astype(np.uint8), (height, width, 3)).copy()
+    back = np.repeat(np.repeat(background_image.astype(np.float64) / 255.0, ss, axis=0), ss, axis=1)
+    return np.round((box_downsample(back, ss) if ss > 1 else back) * 255.0).astype(np.uint8)
+
+
+def footprint(vertices: np.ndarray, triangles: np.ndarray, camera: Camera, width: int, height: int,
+              supersample: int = 1) -> np.ndarray:
+    """(height, width) bool: the pixels whose rays (``supersample`` x ``supersample`` per pixel, as
+    :func:`render_views` casts them) may hit one of ``triangles`` (T, 3) int of ``vertices`` (V, 3)
+    float; every other pixel's rays certainly miss them.
+
+    Conservative: each triangle marks the bounding rectangle of its projected vertices, grown by
+    one sub-pixel on each side (a triangle in front of the eye projects inside its vertices'
+    convex hull). When a vertex is not in front of the eye every pixel is marked.
+    """
+    ss = max(1, int(supersample))
+    w, h = width * ss, height * ss
+    mask = np.zeros((height, width), bool)
+    tris = np.asarray(triangles, np.int64).reshape(-1, 3)
+    if len(tris) == 0:
+        return mask
+    eye, fwd, right, up, tx, ty = _camera_basis(camera, w, h)
+    d = np.asarray(vertices, np.float64) - eye
+    z = d @ fwd
+    if not (np.all(np.isfinite(d)) and np.all(z > 1e-9 * max(1.0, float(np.abs(d).max())))):
+        mask[:] = True
+        return mask
+    col = ((d @ right) / z / tx + 1.0) / 2.0 * w - 0.5
+    row = (1.0 - (d @ up) / z / ty) / 2.0 * h - 0.5
+    tc, tr = col[tris], row[tris]
+    c0 = np.floor(tc.min(1)) - 1
+    c1 = np.ceil(tc.max(1)) + 1
+    r0 = np.floor(tr.min(1)) - 1
+    r1 = np.ceil(tr.max(1)) + 1
+    keep = (c1 >= 0) & (c0 <= w - 1) & (r1 >= 0) & (r0 <= h - 1)
+    if not keep.any():
+        return mask
+    # sub-pixel rectangles -> pixel rectangles, marked with a 2-D difference array
+    c0, c1 = (np.clip(a[keep], 0, w - 1).astype(np.int64) // ss for a in (c0, c1))
+    r0, r1 = (np.clip(a[keep], 0, h - 1).astype(np.int64) // ss for a in (r0, r1))
+    n = (height + 1) * (width + 1)
+    stride = width + 1
+    diff = (np.bincount(r0 * stride + c0, minlength=n) - np.bincount(r0 * stride + c1 + 1, minlength=n)
+            - np.bincount((r1 + 1) * stride + c0, minlength=n) + np.bincount((r1 + 1) * stride + c1 + 1, minlength=n))
+    cover = diff.reshape(height + 1, width + 1).cumsum(0).cumsum(1)
+    return cover[:height, :width] > 0
 
 
 def box_downsample(img: np.ndarray, ss: int) -> np.ndarray:
@@ -186,13 +263,9 @@ def box_downsample(img: np.ndarray, ss: int) -> np.ndarray:
     return acc / (ss * ss)
 
 
-def camera_rays(camera: Camera, width: int, height: int) -> np.ndarray:
-    """(height, width, 6) float32 rays ``[origin, unit direction]`` through the pixel centres.
-
-    Row 0 is the top of the image, column 0 its left; ``fov_deg`` spans the width. Built here
-    rather than with ``RaycastingScene.create_rays_pinhole`` so that the image orientation is
-    explicit (that helper's images come out rotated by 180 degrees for this camera convention).
-    """
+def _camera_basis(camera: Camera, width: int, height: int):
+    """``(eye, fwd, right, up, tx, ty)``: the camera's position, orthonormal axes (float64) and the
+    tangents of its half fields of view across the width and the height."""
     eye = np.asarray(camera.eye, np.float64)
     fwd = np.asarray(camera.target, np.float64) - eye
     norm = np.linalg.norm(fwd)
@@ -206,6 +279,17 @@ def camera_rays(camera: Camera, width: int, height: int) -> np.ndarray:
     up = np.cross(right, fwd)
     tx = np.tan(np.radians(camera.fov_deg) / 2)
     ty = tx * height / width
+    return eye, fwd, right, up, tx, ty
+
+
+def camera_rays(camera: Camera, width: int, height: int) -> np.ndarray:
+    """(height, width, 6) float32 rays ``[origin, unit direction]`` through the pixel centres.
+
+    Row 0 is the top of the image, column 0 its left; ``fov_deg`` spans the width. Built here
+    rather than with ``RaycastingScene.create_rays_pinhole`` so that the image orientation is
+    explicit (that helper's images come out rotated by 180 degrees for this camera convention).
+    """
+    eye, fwd, right, up, tx, ty = _camera_basis(camera, width, height)
     u = ((np.arange(width) + 0.5) / width * 2 - 1)[None, :] * tx
     v = (1 - (np.arange(height) + 0.5) / height * 2)[:, None] * ty
     # fwd, right, up are orthonormal: |fwd + u right + v up| = sqrt(1 + u² + v²), so each direction
@@ -215,6 +299,24 @@ def camera_rays(camera: Camera, width: int, height: int) -> np.ndarray:
     rays[..., :3] = eye
     for k in range(3):
         rays[..., 3 + k] = (fwd[k] + u * right[k] + v * up[k]) * inv
+    return rays
+
+
+def camera_rays_at(camera: Camera, width: int, height: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """(N, 6) float32: the rays of :func:`camera_rays` (bit for bit) at pixels ``rows``, ``cols``
+    (N,) int of a (height, width) image, without building the others."""
+    eye, fwd, right, up, tx, ty = _camera_basis(camera, width, height)
+    rows = np.asarray(rows, np.int64)
+    cols = np.asarray(cols, np.int64)
+    u = ((np.arange(width) + 0.5) / width * 2 - 1) * tx
+    v = (1 - (np.arange(height) + 0.5) / height * 2) * ty
+    # camera_rays' expressions, (1 + u²) + v² and (fwd + u right) + v up, with the per-column and
+    # per-row terms computed once and gathered: the same float operations in the same order
+    inv = 1.0 / np.sqrt((1.0 + u * u)[cols] + (v * v)[rows])
+    rays = np.empty((len(rows), 6), np.float32)
+    rays[:, :3] = eye
+    for k in range(3):
+        rays[:, 3 + k] = ((fwd[k] + u * right[k])[cols] + (v * up[k])[rows]) * inv
     return rays
 
 
