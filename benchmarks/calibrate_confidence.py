@@ -3,6 +3,7 @@ from generated rooms; writes benchmarks/results/confidence_calibration.md (atomi
 the logistic weights that ``ConfidenceConfig.weights`` takes.
 
     OMP_NUM_THREADS=1 python benchmarks/calibrate_confidence.py [--rooms 16] [--first-seed 1000] [--work DIR] [--dump F]
+        [--set STAGE.FIELD=JSON ...]   (a stage setting over the defaults, to calibrate another design)
 
 Calibration set: ``--rooms`` generated rooms (seeds ``first-seed..``, disjoint from the seeds 0..19
 of the pipeline and reconstructed-room benchmarks, which stay the test set), each twice, as in
@@ -128,7 +129,8 @@ def report(recs: List[dict], argv=None, args=None) -> tuple:
     refit = weights_of(recs)
     lines = header("Fit confidence calibrated on the pipeline's exports", script=__file__, argv=argv,
                    libraries=("open3d", "torch"), preset=f"rooms {args.rooms} per kind, seeds {args.first_seed}..",
-                   notes=["model: bundled default; database: built-in default; pipeline: defaults",
+                   notes=["model: bundled default; database: built-in default; pipeline: defaults"
+                          + (f" with {', '.join(args.set)}" if args.set else ""),
                           f"samples: every exported object; label: matched to a truth object and its source's "
                           f"category is the truth's; features {', '.join(FEATURES)}; ridge {RIDGE:g}"])
     lines += ["| weights | evaluated on | objects | right | found | precision of 'ok' | recall of 'ok' | "
@@ -163,7 +165,14 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=1000)
     ap.add_argument("--work", type=Path, default=None, help="working folder (default: a temporary one)")
     ap.add_argument("--dump", type=Path, default=None, help="also write the per-object records as JSON here")
+    ap.add_argument("--set", action="append", default=[], metavar="STAGE.FIELD=JSON",
+                    help="a stage setting laid over the default pipeline (e.g. refine.viewpoint_hint=true)")
     args = ap.parse_args()
+    settings: Dict[str, dict] = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        stage, _, name = key.partition(".")
+        settings.setdefault(stage, {})[name] = json.loads(value)
     work = args.work or Path(tempfile.mkdtemp(prefix="calibrate_confidence_"))
     recs = []
     for kind, make in KINDS:
@@ -173,7 +182,7 @@ def main() -> None:
         print(f"{kind}: {len(truths)} rooms ready in {time.perf_counter() - t0:.0f} s; pipeline", flush=True)
         shutil.rmtree(folder / "out", ignore_errors=True)
         run_batch([folder / "scans"], folder / "out", executor=SerialExecutor(),
-                  options=RunOptions(progress=False, write_index=False))
+                  options=RunOptions(progress=False, write_index=False, stage_settings=settings))
         recs += samples(folder, kind, truths)
         print(f"{kind}: {len(recs)} objects so far", flush=True)
     if args.dump:

@@ -36,21 +36,21 @@ class ConfidenceConfig:
     exports from generated rooms (``benchmarks/calibrate_confidence.py``, ridge 1.0; 16 rooms of 4
     depth views and the same 16 as TSDF-reconstructed meshes, seeds 1000-1015, disjoint from the
     benchmarks' 0-19; 119 exported objects, front-end fragments and wall pieces included, label =
-    matched to a truth object with the source's category right, 53 right). Held out (weights fitted
-    on the even rooms, scored on the odd ones): "ok" right for 60 %, 88 % of the right ones "ok",
-    60 % of the wrong ones flagged, Brier 0.168; the weights before (fitted by
-    ``bench_test_time_fit.py`` on objects cut out by true labels plus artificially wrong category
-    hints) flagged 84 % of the found objects, 97 % of the wrong ones but also 75 % of the right ones
-    (Brier 0.197). The pipeline's scans carry no cameras, so the free-space share is 0 in the set and
-    its weight too. Extra features (mesh→scan precision at 2 %, log point count, log size) did not
-    lower the held-out Brier score (0.164-0.171); ok_threshold : confidence below this is "no
+    matched to a truth object with the source's category right, 53 right; the free-space share
+    from the refine stage's room viewpoint hint). Held out (weights fitted on the even rooms,
+    scored on the odd ones): "ok" right for 57 %, 87 % of the right ones "ok", 58 % of the wrong
+    ones flagged, Brier 0.169; the weights before (fitted by ``bench_test_time_fit.py`` on objects
+    cut out by true labels plus artificially wrong category hints) flagged 84 % of the found
+    objects, 97 % of the wrong ones but also 75 % of the right ones (Brier 0.197). Extra features
+    (mesh→scan precision at 2 %, log point count, log size) did not lower the held-out Brier score
+    (0.164-0.171 against 0.168, without the viewpoint hint); ok_threshold : confidence below this is "no
     good match";
     size_min_log_std : floor of a category's log-size spread (a category of near-identical sources
     would otherwise call every real object implausible); implausible_size_d2 : ``size_d2`` above
     this is implausible for a category; coverage_thresholds : the coverage distances (fractions
     of the object's diagonal), matching the first two features."""
 
-    weights: Tuple[float, ...] = (-2.37, 0.817, 0.0526, 0.0, -0.291, -0.837)
+    weights: Tuple[float, ...] = (-3.25, 0.582, 0.264, -0.361, -0.297, -1.14)
     ok_threshold: float = 0.5
     size_min_log_std: float = 0.15
     implausible_size_d2: float = 9.0

@@ -208,9 +208,14 @@ class RefineConfig:
     (category "unknown"; :mod:`scan2cad_jrd.models.confidence`); confidence : that model;
     viewpoint_hint : give objects of room scans a viewpoint above the room's centre for the
     free-space term (:func:`~scan2cad_jrd.models.test_time_fit.scene_viewpoint`) at
-    ``viewpoint_height`` metres above the floor; off by default: on generated rooms that guess
-    made the fits worse than no free-space term (with the true cameras it helped), and a scan
-    file does not carry its cameras;
+    ``viewpoint_height`` metres above the floor (a scan that is not a room around the object gets
+    none). On by default since 2026-12-17: with the multi-start test-time fit, on 16 + 16
+    generated rooms (``benchmarks/calibrate_confidence.py --set refine.viewpoint_hint=true``
+    against the same rooms without it) the mesh beat the scan's Poisson surface for 46 of the 87
+    found objects against 42, the retrieved category unchanged (53 right of 119 exported); on
+    objects cut out by their true labels (``bench_test_time_fit.py``, variant scene_hint) the
+    median yaw error 16.1° -> 8.1° and better than Poisson 32 -> 35 of 61. (It had been off since
+    the one-start fit, where this guess made fits worse than no free-space term);
     n_points, seed : the object points fitted (seeded resample)."""
 
     fit_candidates: bool = True
@@ -224,7 +229,7 @@ class RefineConfig:
     patience: int = 20
     assess: bool = True
     confidence: ConfidenceConfig = field(default_factory=ConfidenceConfig)
-    viewpoint_hint: bool = False
+    viewpoint_hint: bool = True
     viewpoint_height: float = 1.5
     n_points: int = 1024
     seed: int = 0
