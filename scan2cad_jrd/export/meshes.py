@@ -229,39 +229,44 @@ def write_clean_mesh(path: Path, mesh: CleanMesh, vertex_colors: Optional[np.nda
     with atomic_path(path) as tmp:
         if suffix == ".ply":
             tmp.write_bytes(tm.export(file_type="ply", encoding="binary", vertex_normal=True))
-        elif part_names is None:
-            tmp.write_text(tm.export(file_type="obj", include_normals=True, include_texture=False,
-                                     include_color=False, digits=9), encoding="utf-8")
         else:
             tmp.write_text(_grouped_obj(mesh, part_names), encoding="utf-8")
     return path
 
 
-def _grouped_obj(mesh: CleanMesh, part_names: Sequence[str]) -> str:
-    """OBJ text with one ``o``/``g`` pair per part (trimesh writes ``o`` per scene geometry; the
-    matching ``g`` line is added for readers that only know groups)."""
+def _grouped_obj(mesh: CleanMesh, part_names: Optional[Sequence[str]]) -> str:
+    """OBJ text of ``mesh`` with its own vertex normals (``vn``, one per vertex, faces ``a//a``) and,
+    with ``part_names``, one ``o``/``g`` pair per part (``g`` for readers that only know groups).
+
+    Written here rather than by trimesh: trimesh's OBJ export of a scene re-derives the vertex
+    normals of every part (they differed from the mesh's own by up to 0.76 on a real object), so
+    the OBJ disagreed with the PLY written from the same mesh."""
     n_parts = int(mesh.face_part.max(initial=-1)) + 1
-    if len(part_names) < n_parts:
+    if part_names is not None and len(part_names) < n_parts:
         raise ValueError(f"{len(part_names)} part names for a mesh with {n_parts} parts")
-    scene = trimesh.Scene()
-    used = set()
-    for i in range(n_parts):
-        keep_v = np.flatnonzero(mesh.vertex_part == i)
-        faces = mesh.faces[mesh.face_part == i]
-        if len(faces) == 0:
-            continue
-        remap = np.full(len(mesh.vertices), -1, np.int64)
-        remap[keep_v] = np.arange(len(keep_v))
-        part = trimesh.Trimesh(vertices=mesh.vertices[keep_v], faces=remap[faces],
-                               vertex_normals=mesh.vertex_normals[keep_v], process=False)
-        name = node_name(part_names[i] or f"part_{i}")
-        while name in used:
-            name += "_"
-        used.add(name)
-        scene.add_geometry(part, node_name=name, geom_name=name)
-    text = trimesh.exchange.obj.export_obj(scene, include_normals=True, include_texture=False,
-                                           include_color=False, digits=9)
-    return "".join(f"{line}\ng {line[2:]}\n" if line.startswith("o ") else f"{line}\n" for line in text.splitlines())
+    v = np.asarray(mesh.vertices, np.float64)
+    n = np.asarray(mesh.vertex_normals, np.float64)
+    lines = ["# scan2cad_jrd"]
+    lines += [f"v {a:.9f} {b:.9f} {c:.9f}" for a, b, c in v]
+    lines += [f"vn {a:.9f} {b:.9f} {c:.9f}" for a, b, c in n]
+
+    def faces_text(faces: np.ndarray) -> List[str]:
+        return [f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in (np.asarray(faces, np.int64) + 1)]
+
+    if part_names is None:
+        lines += faces_text(mesh.faces)
+    else:
+        used = set()
+        for i in range(n_parts):
+            faces = mesh.faces[mesh.face_part == i]
+            if len(faces) == 0:
+                continue
+            name = node_name(part_names[i] or f"part_{i}")
+            while name in used:
+                name += "_"
+            used.add(name)
+            lines += [f"o {name}", f"g {name}"] + faces_text(faces)
+    return "\n".join(lines) + "\n"
 
 
 @dataclass(frozen=True)

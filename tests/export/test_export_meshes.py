@@ -97,7 +97,12 @@ def test_export_files_glb_nodes_and_watertight_cleaned_meshes(tmp_path):
     ply = trimesh.load(om.ply, process=False)
     normals = np.asarray(ply.vertex_normals)
     np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-6)
-    assert "vn " in om.obj.read_text()
+    text = om.obj.read_text()
+    # the OBJ carries the mesh's own normals (the PLY's), one per vertex, in vertex order
+    vn = np.array([[float(x) for x in ln.split()[1:]] for ln in text.splitlines() if ln.startswith("vn ")])
+    np.testing.assert_allclose(vn, om.mesh.vertex_normals, atol=1e-8)
+    np.testing.assert_allclose(vn, normals, atol=1e-6)
+    assert [ln[2:] for ln in text.splitlines() if ln.startswith("g ")] == ["00_seat", "01_back", "02_leg"]
 
 
 def test_cleaning_welds_duplicates_drops_degenerates_and_orients_outwards():
