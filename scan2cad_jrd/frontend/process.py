@@ -22,7 +22,7 @@ the :class:`ScanFrame` learned so far, so what the stages write overlays the use
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import List, NamedTuple, Optional, Sequence
 
 import numpy as np
@@ -103,15 +103,23 @@ class SupportStepConfig:
     :class:`~scan2cad_jrd.frontend.support.SupportConfig`, metres and degrees);
     margin : removal band around floor, walls and ceiling; 0 uses the noise-adaptive bands of the
         detection (or its threshold); min_points : fewer points left after the removal is "no object".
+    min_kept_share : when the walls leave less than this share of the points the floor
+        removal alone leaves, they took the room's furniture with them: they are the faces of the
+        objects (a cabinet's front or side seen from one side in a scan whose real walls are hardly
+        seen), so they are not removed and a warning says so (0: off). On generated depth-view room
+        seed 1 two cabinet faces were taken as walls and left 171 of ~21k points (0.8 %), no object;
+        on ScanNet scene0000_00 and the other generated rooms the walls leave far more.
     """
 
     detect: SupportConfig = SupportConfig()
     margin: float = 0.0
     min_points: int = 10
+    min_kept_share: float = 0.02
 
     def __post_init__(self) -> None:
-        if self.margin < 0 or self.min_points < 1:
-            raise ValueError(f"margin must be >= 0 and min_points >= 1, got {self.margin}, {self.min_points}")
+        if self.margin < 0 or self.min_points < 1 or not 0 <= self.min_kept_share < 1:
+            raise ValueError(f"margin must be >= 0, min_points >= 1 and min_kept_share in [0, 1), got "
+                             f"{self.margin}, {self.min_points}, {self.min_kept_share}")
 
 
 @dataclass(frozen=True)
@@ -138,6 +146,13 @@ class SegmentStepConfig:
         instances against DBSCAN's 1/22 in 4 (segmentation alone; benchmarks/results/real_rooms.md);
         on 20 generated reconstructed room meshes 18 rooms are unchanged (no oversized cluster)
         and the other two gain an object (55/59 against DBSCAN's 54/59).
+    floor_min_top : when the support is a floor, an instance's top must be at least this high (m):
+        what stays lower is floor the floor removal left (raised floor where it meets a wall, a
+        rug's edge, a skirting board: 7-15 cm), lower than any piece of furniture (seats, beds, low
+        tables and bins rise 25 cm and more). A table-top scan (support "table") keeps
+        ``cluster.min_top_height`` (a phone on a desk). On ScanNet scene0000_00 two such floor
+        pieces (83 and 161 points, tops 10 and 19 cm) were exported as "chairs"; on generated rooms
+        floor pieces 4-11 cm high.
     """
 
     cluster: SegmentConfig = SegmentConfig()
@@ -146,6 +161,18 @@ class SegmentStepConfig:
     oversize_mesh_fallback: bool = True
     mesh_segments: MeshSegmentConfig = MeshSegmentConfig()
     mesh_objects: MeshObjectConfig = MeshObjectConfig()
+    floor_min_top: float = 0.2
+
+    def __post_init__(self) -> None:
+        if self.floor_min_top < 0:
+            raise ValueError(f"floor_min_top must be >= 0, got {self.floor_min_top}")
+
+    def for_support(self, support_kind: Optional[str]) -> "SegmentStepConfig":
+        """This config for a scan whose support is ``support_kind``: on a floor, ``cluster.min_top_height``
+        raised to ``floor_min_top``."""
+        if support_kind != "floor" or self.floor_min_top <= self.cluster.min_top_height:
+            return self
+        return replace(self, cluster=replace(self.cluster, min_top_height=self.floor_min_top))
 
 
 @dataclass(frozen=True)
@@ -214,7 +241,21 @@ def support_step(cloud: PointCloud, frame: ScanFrame, config: SupportStepConfig 
     metric = in_metres(cloud, frame)
     sup = find_support(metric, config.detect)
     off = remove_support(metric, sup, config.margin or None)
+    if config.min_kept_share > 0 and sup.wall_planes:
+        bare = without_walls(sup)
+        floor_only = remove_support(metric, bare, config.margin or None)
+        if len(off.kept_index) < config.min_kept_share * len(floor_only.kept_index):
+            note = (f"the {len(sup.wall_planes)} wall(s) left {len(off.kept_index)} of the "
+                    f"{len(floor_only.kept_index)} points the floor removal leaves (< {config.min_kept_share:.0%}): "
+                    "taken as object faces, not removed")
+            logger.warning("%s: %s", cloud.source_file or "scan", note)
+            sup, off = replace(bare, warnings=[*sup.warnings, note]), floor_only
     return SupportStep(ScanFrame(frame.metric_from_input, sup.gravity_from_input @ frame.metric_from_input), sup, off)
+
+
+def without_walls(support: SupportResult) -> SupportResult:
+    """``support`` without its walls (floor, table tops, ceiling and gravity frame kept)."""
+    return replace(support, wall_planes=[], wall_indices=[], wall_margins=[])
 
 
 class SegmentStep(NamedTuple):
@@ -265,10 +306,12 @@ def mesh_segment(cloud: PointCloud, frame: ScanFrame, mesh: ScanMesh, config: Se
 
 
 def segment_step(cloud: PointCloud, frame: ScanFrame, config: SegmentStepConfig = SegmentStepConfig(),
-                 mesh: Optional[ScanMesh] = None) -> SegmentStep:
+                 mesh: Optional[ScanMesh] = None, support_kind: Optional[str] = None) -> SegmentStep:
     """Object instances of ``cloud`` (input frame, support removed), in the up frame of ``frame``.
     mesh : the scan's triangles (used when ``config.mesh_segmentation`` or
-    ``config.oversize_mesh_fallback`` is on)."""
+    ``config.oversize_mesh_fallback`` is on); support_kind : what the support step found ("floor":
+    ``config.floor_min_top`` applies; None: not known, it does not)."""
+    config = config.for_support(support_kind)
     seg_cloud = PointCloud(apply_transform(frame.up_frame_from_input, cloud.points), attributes=dict(cloud.attributes),
                            units="m")
     attr = config.instance_attribute
@@ -402,7 +445,8 @@ def process_scan(cloud: PointCloud, config: FrontendConfig = FrontendConfig(),
     sup = support_step(den_cloud, den.frame, config.support)
     segment_index = den.result.kept_index[sup.removal.kept_index]
     mesh = None if faces is None else ScanMesh(cloud.points, np.asarray(faces, np.int64), cloud.colors, segment_index)
-    seg = segment_step(den_cloud.select(sup.removal.kept_index), sup.frame, config.segment, mesh)
+    seg = segment_step(den_cloud.select(sup.removal.kept_index), sup.frame, config.segment, mesh,
+                       sup.support.support_kind)
     idx = [segment_index[i] for i in seg.instances]
     can = canonicalise_step([cloud.points[i] for i in idx], sup.frame, config.canonicalise, seg.ids, idx,
                             yaw_scorer, config.yaw)
@@ -419,5 +463,5 @@ def process_scan(cloud: PointCloud, config: FrontendConfig = FrontendConfig(),
 
 __all__ = ["STEPS", "ScanFrame", "IDENTITY_FRAME", "in_metres", "DenoiseStepConfig", "SupportStepConfig",
            "SegmentStepConfig", "CanonicaliseStepConfig", "ScanMesh", "mesh_segment", "FrontendConfig", "DenoiseStep", "denoise_step",
-           "SupportStep", "support_step", "SegmentStep", "segment_step", "CanonicaliseStep", "canonicalise_step",
+           "SupportStep", "support_step", "without_walls", "SegmentStep", "segment_step", "CanonicaliseStep", "canonicalise_step",
            "FrontendResult", "process_scan"]

@@ -36,6 +36,7 @@ from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
 from scan2cad_jrd.deps import open3d
 from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.frontend.denoise import voxel_representatives, voxel_size_for_target
+from scan2cad_jrd.frontend.remnants import RemnantConfig, is_thin_panel, merge_remnants
 from scan2cad_jrd.io.points import POINT_SUFFIXES, read_points
 from scan2cad_jrd.structures import PointCloud
 
@@ -93,6 +94,11 @@ class SegmentConfig:
         piece that passes through its level (below and above it) is a board inside that piece's
         frame and splits nothing (:func:`surrounds`; 0: off).
     leg_gap, leg_max_width : see :func:`merge_enclosed` (``leg_gap`` 0: off).
+    remnants : thin floor-standing panels and unsupported pieces join the nearest bigger cluster
+        (:func:`~scan2cad_jrd.frontend.remnants.merge_remnants`; ``remnants.distance`` 0: off), and
+        the panels that joined nothing are dropped (``remnants.drop_panels``): on 10 generated depth
+        rooms and their reconstructed meshes these were 9 of the 15 spurious objects (wall pieces
+        the support stage did not find, a table's cut-off side, pieces of a table top or a chair).
     max_points : clouds with more points are clustered on voxel representatives (about this many,
         the voxel at most ``eps / min_voxel_ratio``) and the labels propagated to every point by
         nearest representative; point-count thresholds then count representatives. 0: never.
@@ -141,6 +147,7 @@ class SegmentConfig:
     surround_share: float = 0.8
     leg_gap: float = 0.6
     leg_max_width: float = 0.2
+    remnants: RemnantConfig = field(default_factory=RemnantConfig)
     max_points: int = 100_000
     min_voxel_ratio: float = 2.5
     spacing_samples: int = 20_000
@@ -530,11 +537,12 @@ def merge_enclosed(points: np.ndarray, instances: List[np.ndarray], config: Segm
     return merged, int(np.sum(root != np.arange(n)))
 
 
-def keep_instance(points: np.ndarray, config: SegmentConfig, warnings: List[str]) -> bool:
+def keep_instance(points: np.ndarray, config: SegmentConfig, warnings: List[str], log: bool = True) -> bool:
     """Whether an instance's ``points`` (K, 3) (gravity frame) pass the object filters: at least
     ``min_cluster_points``, largest extent in [``min_size``, ``max_size``] (larger: a warning
     appended to ``warnings``), top above ``min_top_height``, bottom below ``max_bottom_height``, no
-    low wall strip (:func:`is_wall_strip`)."""
+    low wall strip (:func:`is_wall_strip`), no thin panel standing alone (``remnants.drop_panels``,
+    :func:`~scan2cad_jrd.frontend.remnants.is_thin_panel`). log : log why (off: a silent check)."""
     ext = np.ptp(points, axis=0)
     size = float(ext.max())
     if len(points) < config.min_cluster_points or size < config.min_size:
@@ -543,7 +551,8 @@ def keep_instance(points: np.ndarray, config: SegmentConfig, warnings: List[str]
         msg = (f"dropped a cluster of {len(points)} points spanning {size:.2f} m (> max_size {config.max_size} m): "
                "too large for one object (a wall or merged structure?)")
         warnings.append(msg)
-        logger.warning(msg)
+        if log:
+            logger.warning(msg)
         return False
     if points[:, 2].max() < config.min_top_height:
         return False
@@ -551,6 +560,9 @@ def keep_instance(points: np.ndarray, config: SegmentConfig, warnings: List[str]
         return False
     if is_wall_strip(points, config):
         logger.debug("dropped a low strip of %d points (%s m): wall residue", len(points), np.round(ext, 2).tolist())
+        return False
+    if config.remnants.drop_panels and is_thin_panel(points, config.remnants):
+        logger.debug("dropped a thin panel of %d points (%s m): wall residue", len(points), np.round(ext, 2).tolist())
         return False
     return True
 
@@ -627,6 +639,10 @@ def _cluster(pts: np.ndarray, config: SegmentConfig,
     if config.enclosed_share > 0:
         instances, n_encl = merge_enclosed(pts, instances, config)
         n_merged += n_encl
+    if config.remnants.distance > 0:
+        ok = [keep_instance(pts[i], config, [], log=False) for i in instances]
+        instances, n_rem = merge_remnants(pts, instances, config.remnants, ok)
+        n_merged += n_rem
     oversized = [i for i in instances if len(i) >= config.min_cluster_points and _extent(pts[i]) > config.max_size]
     return [i for i in instances if keep_instance(pts[i], config, warnings)], n_split, n_merged, oversized
 

@@ -127,6 +127,21 @@ def latest_units(inputs: StageInputs) -> Optional[Dict[str, Any]]:
 
 
 
+def latest_support_kind(inputs: StageInputs) -> Optional[str]:
+    """The support kind ("floor", "table", "none") the most recent upstream ``frame`` records (the
+    support stage's), or None when no frame records one."""
+    if not any("frame" in r.outputs for r in inputs.upstream.values()):
+        return None
+    path = inputs.latest("frame")[1]
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise InputError(f"not a scan frame file ({e})", path) from e
+    support = doc.get("support") if isinstance(doc, dict) else None
+    kind = support.get("support_kind") if isinstance(support, dict) else None
+    return kind if isinstance(kind, str) else None
+
+
 def _too_few(item: StageInputs, n: int, need: int) -> InputError:
     return InputError(f"the scan has {n} points (need at least {need})", item.item.root)
 
@@ -236,7 +251,7 @@ class SegmentStage(Stage):
         cloud = _latest_cloud(inputs)
         frame = latest_frame(inputs)
         mesh = scan_mesh(inputs, cloud) if config.mesh_segmentation or config.oversize_mesh_fallback else None
-        step = segment_step(cloud, frame, config, mesh)
+        step = segment_step(cloud, frame, config, mesh, latest_support_kind(inputs))
         seg, instances = step.result, step.instances
         warnings = list(step.warnings)
         if config.mesh_segmentation and mesh is None:
