@@ -27,7 +27,8 @@ from scan2cad_jrd.deps import open3d
 from scan2cad_jrd.errors import InputError
 from scan2cad_jrd.frontend.floor import FloorConfig, FloorSurface, fit_floor_plane, floor_mask, floor_surface
 from scan2cad_jrd.frontend.margins import MarginConfig, band_from_residuals, floor_margin_grid
-from scan2cad_jrd.frontend.walls import WallBandConfig, wall_bands, wall_mask
+from scan2cad_jrd.frontend.walls import WallBandConfig, wall_bands, wall_fragments, wall_mask, wall_surface_mask, \
+    wall_surfaces
 from scan2cad_jrd.geometry.planes import PlaneSearchConfig, Surface, angle_deg, extract_planes, fit_plane, \
     merge_layers, with_min_fraction
 from scan2cad_jrd.structures import PointCloud
@@ -125,6 +126,35 @@ class SupportConfig:
         against 22 of 68 (found 45/51) with the column rule alone, the reconstructed ones 19 of 78
         against 17 of 76.
     wall_parallel_deg : see ``wall_keep_protrusions``.
+    wall_columns : remove each wall as the floor is removed (:func:`~.walls.wall_surface_mask`): in
+        the wall's frame, about its warped surface (a level per ``floor_cell`` cell of its plane, up
+        to ``floor_max_warp`` from it) with the band measured from its thickness behind that surface,
+        keeping band points whose column perpendicular to the wall continues into an object within
+        ``wall_column_radius`` (m) (not into another wall, the floor or the ceiling) unless their
+        own neighbourhood is parallel to the wall; with ``adaptive_margin``; ignored with
+        ``wall_keep_protrusions``. Bare wall has nothing in front of it and goes whatever its
+        normals, which is where ``wall_keep_protrusions`` fails on noisy depth walls.
+        Off by default because, measured on 2026-12-17 (same machine, rule off then on), it adds
+        small exported pieces: on ScanNet scene0000_00 (bench_real_rooms.py) the wall loss of the 22
+        furniture objects falls from 5.1 % to 0.5 % mean and from 11 to 1 object above 2 % (desk #7
+        4.3 %: its back panel lies flat in the wall), recall stays 4/22 (secondary 10/22 -> 11/22),
+        floor loss 0.8 % / 3 either way, but 43 objects are exported instead of 42 (precision 4/42
+        -> 4/43) and the SUN RGB-D view 10 instead of 7 (three of 52-185 points; its bed's wall loss
+        12.4 % -> 10.1 %). Without :func:`~.walls.wall_fragments` ScanNet exported 53 (curtain and
+        window pieces of 50-120 points), with its pieces joined at 10 cm 49; the 4 cm join radius
+        is what keeps it at 43, tuned on this one room (segment-stage instances on the support
+        stage's cloud: 43 at 4 cm, 47 at 5 cm, 44 at 3 cm with 3 objects above 2 % wall loss). Generated rooms: the
+        furniture's wall loss 1.38 % -> 0.07 % on the 6 rooms of test_synth_rooms.py (recall 18/20
+        either way); bench_reconstructed.py --scans 10: reconstructed found 30/30, spurious 5/35
+        either way; depth views found 21/27 either way, spurious 10/31 -> 11/32, the one more from
+        room_001, whose run failed with the rule off (the support stage left 171 points, the segment
+        stage found no object in them) and now exports one unmatched object; the other nine rooms
+        export as many objects either way. The rule also leaves more of the wall-labelled ScanNet
+        points (54 % removed against 64 %). Turn it on once the segment stage drops small pieces
+        standing at a wall.
+    wall_column_radius : see ``wall_columns``; 5 cm, not the floor's 3 cm, because the ScanNet mesh
+        (vh_clean_2) has vertices 2-4 cm apart on flat parts: on the support stage alone (before the
+        fragment rule) its wall loss is 0.84 % mean (4 objects above 2 %) with 3 cm, 0.38 % (1) with 5 cm.
     wall_min_fraction : a wall needs at least this fraction of the scan's points.
     max_ransac_points : RANSAC runs on a random subset of at most this many points.
     seed : seed of the subsampling and of the RANSAC hypotheses.
@@ -167,6 +197,8 @@ class SupportConfig:
     column_radius: float = 0.03
     wall_keep_protrusions: bool = False
     wall_parallel_deg: float = 30.0
+    wall_columns: bool = False
+    wall_column_radius: float = 0.05
     wall_min_fraction: float = 0.005
     max_ransac_points: int = 30_000
     seed: int = 0
@@ -193,6 +225,15 @@ class SupportConfig:
         return WallBandConfig(min_band=thr, max_band=max(thr, self.max_margin_factor * thr),
                               parallel_deg=self.wall_parallel_deg)
 
+    def wall_surface(self) -> FloorConfig:
+        """The wall-as-a-floor settings of this config (see ``wall_columns``): the floor's, with
+        bands in [threshold, ``max_margin_factor`` x threshold], ``wall_column_radius``, and a band
+        of ``margin_sigmas`` standard deviations of a Gaussian wall (its 97.5 % depth x
+        ``margin_sigmas`` / 1.96), as the flat wall band has: a noisy depth wall is a thick
+        Gaussian layer, and the floor's 1.1 x leaves 1.4 % of it in front of the band."""
+        return replace(self.floor(), columns=True, column_radius=self.wall_column_radius,
+                       band_factor=self.margin_sigmas / 1.96)
+
     def __post_init__(self) -> None:
         if not self.distance_threshold > 0:
             raise InputError(f"distance_threshold must be > 0, got {self.distance_threshold}")
@@ -212,6 +253,7 @@ class SupportConfig:
             raise InputError(f"floor_prior_max_deg must be in (0, 45), got {self.floor_prior_max_deg}")
         self.floor()  # validates the floor settings
         self.walls()
+        self.wall_surface()
 
 
 @dataclass
@@ -232,9 +274,13 @@ class SupportResult:
     floor_surface : the floor's height map and removal band over the gravity-frame XY plane, or
         None (then the band is ``floor_band`` + the threshold above the flat plane).
     floor_removal : the settings :func:`support_mask` removes the floor with (columns).
-    wall_margins : per wall, its removal band.
+    wall_margins : per wall, its removal band (with ``wall_surfaces``: the median of its cells' bands).
     wall_removal : the settings :func:`support_mask` removes the walls with (protrusions kept), or
         None: every point within the band goes.
+    wall_surfaces : per wall, its warped surface and band over its plane, in the frame of
+        :func:`~.walls.wall_frame` (``SupportConfig.wall_columns``), or empty.
+    wall_surface_removal : the settings :func:`support_mask` removes the walls about those surfaces
+        with (columns), or None.
     distance_threshold : the inlier band used.
     method : how up was found: "planes", "file_axis" or "hint" (no usable plane).
     warnings : human-readable notes.
@@ -260,6 +306,8 @@ class SupportResult:
     floor_removal: FloorConfig = field(default_factory=FloorConfig)
     wall_margins: List[float] = field(default_factory=list)
     wall_removal: Optional[WallBandConfig] = None
+    wall_surfaces: List[FloorSurface] = field(default_factory=list)
+    wall_surface_removal: Optional[FloorConfig] = None
 
 
 class SupportRemoval(NamedTuple):
@@ -489,9 +537,9 @@ def find_support(cloud: PointCloud, config: SupportConfig = SupportConfig()) -> 
     ceiling: Optional[Tuple[np.ndarray, np.ndarray]] = None
     tables: List[Tuple[np.ndarray, np.ndarray]] = []
     if config.detect_walls:
-        wall_surfaces = merge_layers(list(surfaces) + _vertical_planes(pts, up, heights_g, config),
-                                     config.plane_search())
-        for srf in wall_surfaces:
+        wall_candidates = merge_layers(list(surfaces) + _vertical_planes(pts, up, heights_g, config),
+                                       config.plane_search())
+        for srf in wall_candidates:
             idx = srf.inliers(pts, thr)
             if abs(angle_deg(srf.normal, up) - 90.0) > config.max_tilt_deg:
                 continue
@@ -566,8 +614,12 @@ def find_support(cloud: PointCloud, config: SupportConfig = SupportConfig()) -> 
         # Noise about the best layer; quantised layers above it widen the measured spread themselves.
         surface = floor_margin_grid(pts_g, mcfg)
     wall_removal = config.walls() if (config.adaptive_margin and config.wall_keep_protrusions) else None
+    wall_surf: List[FloorSurface] = []
     if wall_removal is not None:
         wall_margins = [float(b) for b in wall_bands(pts, [plane for plane, _ in walls], wall_removal)]
+    elif config.adaptive_margin and config.wall_columns and walls:
+        wall_surf = wall_surfaces(pts, [plane for plane, _ in walls], config.wall_surface())
+        wall_margins = [float(np.median(s.band)) for s in wall_surf]
     elif config.adaptive_margin:
         wall_margins = [band_from_residuals(pts @ plane[:3] - plane[3], mcfg) for plane, _ in walls]
     if surface is not None:
@@ -597,6 +649,8 @@ def find_support(cloud: PointCloud, config: SupportConfig = SupportConfig()) -> 
         floor_removal=fcfg,
         wall_margins=wall_margins,
         wall_removal=wall_removal,
+        wall_surfaces=wall_surf,
+        wall_surface_removal=config.wall_surface() if wall_surf else None,
     )
 
 
@@ -604,27 +658,43 @@ def support_mask(points: np.ndarray, result: SupportResult, margin: Optional[flo
     """(N,) bool: True for points of ``points`` (N, 3, input frame) on or behind the support plane,
     walls or ceiling: signed distance at most the removal band (``margin`` when given, else the
     noise-adaptive bands of ``result``, else its detection threshold). Floor-band points whose column
-    continues upward into an object are kept (``result.floor_removal.columns``)."""
+    continues upward into an object are kept (``result.floor_removal.columns``); with
+    ``result.wall_surfaces`` (and no ``margin``) the walls are removed about their warped surfaces
+    and wall-band points whose column continues into the room into an object are kept
+    (:func:`~.walls.wall_surface_mask`)."""
     thr = result.distance_threshold
     drop = np.zeros(len(points), bool)
     wall_bands = result.wall_margins if (margin is None and len(result.wall_margins) == len(result.wall_planes)) \
         else [thr if margin is None else margin] * len(result.wall_planes)
-    if margin is None and result.wall_removal is not None and len(wall_bands):
-        drop |= wall_mask(points, result.wall_planes, wall_bands, result.wall_removal)
-    else:
-        for plane, band in zip(result.wall_planes, wall_bands):
-            drop |= points @ plane[:3] - plane[3] <= band
     if result.ceiling_plane is not None:
         plane = result.ceiling_plane
         drop |= points @ plane[:3] - plane[3] <= (thr if margin is None else margin)
+    pts_g = surface = None
     if result.floor_plane is not None:
         g = result.gravity_from_input
+        pts_g = points @ g[:3, :3].T + g[:3, 3]
         surface = result.floor_surface
         if surface is None:
             surface = FloorSurface.flat(result.floor_band + (thr if margin is None else margin))
         elif margin is not None:
             surface = replace(surface, band=np.full(surface.band.shape, float(margin)), default_band=float(margin))
-        drop |= floor_mask(points @ g[:3, :3].T + g[:3, 3], surface, result.floor_removal, exclude=drop)
+    if margin is None and result.wall_removal is not None and len(wall_bands):
+        drop |= wall_mask(points, result.wall_planes, wall_bands, result.wall_removal)
+    elif margin is None and result.wall_surface_removal is not None \
+            and len(result.wall_surfaces) == len(result.wall_planes) and len(wall_bands):
+        not_carrier = drop.copy()  # the ceiling and the floor band carry no column
+        if pts_g is not None:
+            not_carrier |= pts_g[:, 2] - surface.level_at(pts_g[:, :2]) <= surface.band_at(pts_g[:, :2])
+        wcfg = result.wall_surface_removal
+        drop |= wall_surface_mask(points, result.wall_planes, result.wall_surfaces, wcfg, not_carrier)
+        # what the flat band of max_band would have taken and no object in the room holds on to
+        drop |= wall_fragments(points, result.wall_planes, result.wall_surfaces, ~drop & ~not_carrier,
+                               wcfg.max_band, 2.0 * thr, 2.0 * wcfg.column_radius)
+    else:
+        for plane, band in zip(result.wall_planes, wall_bands):
+            drop |= points @ plane[:3] - plane[3] <= band
+    if pts_g is not None:
+        drop |= floor_mask(pts_g, surface, result.floor_removal, exclude=drop)
     return drop
 
 

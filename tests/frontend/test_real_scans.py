@@ -73,3 +73,32 @@ def test_scannet_room_floor_keeps_the_objects(shared_data):
             assert sup.support_kind == "floor" and sup.method == "planes"
             assert floor[label == SCANNET_FLOOR].mean() > 0.8  # most of the labelled floor still goes
     assert lost["after"] <= 0.02 < 0.05 < lost["before"]
+
+
+def test_scannet_room_walls_keep_the_furniture(shared_data):
+    """The reconstructed ScanNet room (walls warped by several cm): with the wall rule
+    ``SupportConfig.wall_columns`` the 22 furniture objects lose 0.5 % of their points to the walls
+    on average and one of them more than 2 % (the default flat band: 5.1 %, 11 of them); the rule
+    leaves more of the wall-labelled points (54 % removed against 64 %: curtain and warp pieces in
+    front of the wall's surface)."""
+    from scan2cad_jrd.frontend.support import support_mask
+    from scan2cad_jrd.io.scannet import SCANNET_WALL, read_scannet_scene
+
+    folder = shared_data / "scans" / "scannet_scene0000_00"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} not found")
+    scene = read_scannet_scene(folder)
+    den = denoise(scene.cloud, DenoiseConfig(voxel_size=0.01))
+    pts, label, inst = den.cloud.points, den.cloud.attributes["label"], den.cloud.attributes["instance"]
+    furniture = {"desk", "cabinet", "nightstand", "table", "bed", "bookshelf", "couch", "stool", "trashcan", "tv"}
+    ids = sorted(g for g, n in scene.instance_labels.items() if n in furniture)
+    assert len(ids) == 22
+    out = {}
+    for name, cfg in (("flat", SupportConfig()), ("columns", SupportConfig(wall_columns=True))):
+        sup = find_support(den.cloud, cfg)
+        walls = support_mask(pts, replace(sup, floor_plane=None))
+        lost = np.array([walls[inst == g].mean() for g in ids])
+        out[name] = (lost.mean(), int(np.sum(lost > 0.02)), support_mask(pts, sup)[label == SCANNET_WALL].mean())
+    assert out["columns"][0] < 0.01 and out["columns"][1] <= 2
+    assert out["flat"][0] > 0.04 and out["flat"][1] >= 8
+    assert out["columns"][2] > 0.5
