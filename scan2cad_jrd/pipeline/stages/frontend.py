@@ -127,19 +127,31 @@ def latest_units(inputs: StageInputs) -> Optional[Dict[str, Any]]:
 
 
 
-def latest_support_kind(inputs: StageInputs) -> Optional[str]:
-    """The support kind ("floor", "table", "none") the most recent upstream ``frame`` records (the
-    support stage's), or None when no frame records one."""
+def _latest_support_record(inputs: StageInputs) -> Dict[str, Any]:
+    """The ``support`` record of the most recent upstream ``frame`` output (the support stage's),
+    or {} when no frame records one."""
     if not any("frame" in r.outputs for r in inputs.upstream.values()):
-        return None
+        return {}
     path = inputs.latest("frame")[1]
     try:
         doc = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError) as e:
         raise InputError(f"not a scan frame file ({e})", path) from e
     support = doc.get("support") if isinstance(doc, dict) else None
-    kind = support.get("support_kind") if isinstance(support, dict) else None
+    return support if isinstance(support, dict) else {}
+
+
+def latest_support_kind(inputs: StageInputs) -> Optional[str]:
+    """The support kind ("floor", "table", "none") the most recent upstream ``frame`` records (the
+    support stage's), or None when no frame records one."""
+    kind = _latest_support_record(inputs).get("support_kind")
     return kind if isinstance(kind, str) else None
+
+
+def latest_wall_count(inputs: StageInputs) -> int:
+    """How many wall planes the support stage found (its most recent ``frame``; 0 when none ran)."""
+    walls = _latest_support_record(inputs).get("wall_planes_metric")
+    return len(walls) if isinstance(walls, list) else 0
 
 
 def _too_few(item: StageInputs, n: int, need: int) -> InputError:

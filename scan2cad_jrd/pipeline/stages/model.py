@@ -43,7 +43,7 @@ from scan2cad_jrd.models.fitting import Fitter, FittingConfig
 from scan2cad_jrd.models.test_time_fit import TestTimeFitConfig, scene_viewpoint
 from scan2cad_jrd.pipeline.artifacts import ResultEntry, read_cloud, read_objects, read_results, write_results
 from scan2cad_jrd.pipeline.stage import Stage, StageInputs, StageResult
-from scan2cad_jrd.pipeline.stages.frontend import latest_frame, latest_units
+from scan2cad_jrd.pipeline.stages.frontend import latest_frame, latest_units, latest_wall_count
 from scan2cad_jrd.pipeline.stages.sources import run_database, run_model
 
 RESULTS_FILE = "results.json"
@@ -208,8 +208,10 @@ class RefineConfig:
     (category "unknown"; :mod:`scan2cad_jrd.models.confidence`); confidence : that model;
     viewpoint_hint : give objects of room scans a viewpoint above the room's centre for the
     free-space term (:func:`~scan2cad_jrd.models.test_time_fit.scene_viewpoint`) at
-    ``viewpoint_height`` metres above the floor (a scan that is not a room around the object gets
-    none). On by default since 2026-12-17: with the multi-start test-time fit, on 16 + 16
+    ``viewpoint_height`` metres above the floor (only in a scan whose walls the support stage
+    found, and only for an object the room surrounds: single-object scans get none; on the virtual
+    scans of real CAD, one object on a floor patch, the guess had made the mesh worse: better than
+    Poisson 23 -> 20 of 52, benchmarks/bench_real_cad.py). On by default since 2026-12-17: with the multi-start test-time fit, on 16 + 16
     generated rooms (``benchmarks/calibrate_confidence.py --set refine.viewpoint_hint=true``
     against the same rooms without it) the mesh beat the scan's Poisson surface for 46 of the 87
     found objects against 42, the retrieved category unchanged (53 right of 119 exported); on
@@ -255,15 +257,19 @@ class RefineConfig:
 def _fit_objects(inputs: StageInputs, entries: Sequence[ResultEntry], height: Optional[float]) -> List[FitObject]:
     """The objects of ``entries`` with what the front-end knows: the gravity frame (floor at 0;
     without a support stage the metric input frame, Z up, and no known support) and, when
-    ``height`` is given and the scan is a room, the viewpoint hint ``height`` above the room's
-    centre (the latest cloud's bounding box)."""
+    ``height`` is given and the scan is a room (the support stage found a wall), the viewpoint hint
+    ``height`` above the room's centre (the latest cloud's bounding box)."""
     frame = latest_frame(inputs)
     units = latest_units(inputs)
     metric = units is None or units.get("input_unit") != RELATIVE_UNIT  # relative scale: no size check
     gravity, support = (frame.gravity_from_input, 0.0) if frame.gravity_from_input is not None \
         else (frame.metric_from_input, None)
     scene = None
-    if height is not None and any("cloud" in r.outputs for r in inputs.upstream.values()):
+    # a room is scanned from inside: only a scan whose walls the support stage found is taken for
+    # one (single-object scans on a floor patch passed the footprint test of scene_viewpoint, and
+    # the guess made their fits worse: real CAD scans, mesh better than Poisson 23 -> 20 of 52)
+    if height is not None and latest_wall_count(inputs) > 0 \
+            and any("cloud" in r.outputs for r in inputs.upstream.values()):
         scene = apply_transform(gravity, read_cloud(inputs.latest("cloud")[1]).points)
     out = []
     for e in entries:
