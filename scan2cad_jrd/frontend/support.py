@@ -134,8 +134,13 @@ class SupportConfig:
         own neighbourhood is parallel to the wall; with ``adaptive_margin``; ignored with
         ``wall_keep_protrusions``. Bare wall has nothing in front of it and goes whatever its
         normals, which is where ``wall_keep_protrusions`` fails on noisy depth walls.
-        Off by default because, measured on 2026-12-17 (same machine, rule off then on), it adds
-        small exported pieces: on ScanNet scene0000_00 (bench_real_rooms.py) the wall loss of the 22
+        On by default since 2026-12-17: with the segment stage's remnant rules
+        (:mod:`~scan2cad_jrd.frontend.remnants`, floor pieces dropped in rooms) ScanNet
+        scene0000_00 exports 41 objects with it and 40 without (precision 4/41 against 4/40, recall
+        4/22 either way, secondary recall 11/22 against 10/22) for a wall loss of 0.5 % mean, 1 of
+        22 above 2 %, against 5.1 %, 11 of 22 — the issue's 2 % goal — and the SUN RGB-D view 9
+        objects against 6. Before those remnant rules (measured the same day, rule off then on) it
+        was off because it adds small exported pieces: on ScanNet scene0000_00 (bench_real_rooms.py) the wall loss of the 22
         furniture objects falls from 5.1 % to 0.5 % mean and from 11 to 1 object above 2 % (desk #7
         4.3 %: its back panel lies flat in the wall), recall stays 4/22 (secondary 10/22 -> 11/22),
         floor loss 0.8 % / 3 either way, but 43 objects are exported instead of 42 (precision 4/42
@@ -150,8 +155,7 @@ class SupportConfig:
         room_001, whose run failed with the rule off (the support stage left 171 points, the segment
         stage found no object in them) and now exports one unmatched object; the other nine rooms
         export as many objects either way. The rule also leaves more of the wall-labelled ScanNet
-        points (54 % removed against 64 %). Turn it on once the segment stage drops small pieces
-        standing at a wall.
+        points (54 % removed against 64 %).
     wall_column_radius : see ``wall_columns``; 5 cm, not the floor's 3 cm, because the ScanNet mesh
         (vh_clean_2) has vertices 2-4 cm apart on flat parts: on the support stage alone (before the
         fragment rule) its wall loss is 0.84 % mean (4 objects above 2 %) with 3 cm, 0.38 % (1) with 5 cm.
@@ -197,7 +201,7 @@ class SupportConfig:
     column_radius: float = 0.03
     wall_keep_protrusions: bool = False
     wall_parallel_deg: float = 30.0
-    wall_columns: bool = False
+    wall_columns: bool = True
     wall_column_radius: float = 0.05
     wall_min_fraction: float = 0.005
     max_ransac_points: int = 30_000
