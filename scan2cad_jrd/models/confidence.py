@@ -41,7 +41,11 @@ class ConfidenceConfig:
     scored on the odd ones): "ok" right for 57 %, 87 % of the right ones "ok", 58 % of the wrong
     ones flagged, Brier 0.169; the weights before (fitted by ``bench_test_time_fit.py`` on objects
     cut out by true labels plus artificially wrong category hints) flagged 84 % of the found
-    objects, 97 % of the wrong ones but also 75 % of the right ones (Brier 0.197). Extra features
+    objects, 97 % of the wrong ones but also 75 % of the right ones (Brier 0.197). Checked again
+    on the same rooms after the front end's remnant rules (fewer spurious pieces; 103 exported, 55
+    right; benchmarks/results/confidence_calibration.md): these weights, held out on the odd rooms,
+    Brier 0.186 against 0.210 for weights refitted on the even rooms, 31 % of the found objects
+    flagged, so they stay. Extra features
     (mesh→scan precision at 2 %, log point count, log size) did not lower the held-out Brier score
     (0.164-0.171 against 0.168, without the viewpoint hint); ok_threshold : confidence below this is "no
     good match";
