@@ -77,8 +77,8 @@ def test_scannet_room_floor_keeps_the_objects(shared_data):
 
 def test_scannet_room_walls_keep_the_furniture(shared_data):
     """The reconstructed ScanNet room (walls warped by several cm): with the wall rule
-    ``SupportConfig.wall_columns`` the 22 furniture objects lose 0.5 % of their points to the walls
-    on average and one of them more than 2 % (the default flat band: 5.1 %, 11 of them); the rule
+    ``SupportConfig.wall_columns`` (the default) the 22 furniture objects lose 0.5 % of their points
+    to the walls on average and one of them more than 2 % (the flat band: 5.1 %, 11 of them); the rule
     leaves more of the wall-labelled points (54 % removed against 64 %: curtain and warp pieces in
     front of the wall's surface)."""
     from scan2cad_jrd.frontend.support import support_mask
@@ -94,7 +94,7 @@ def test_scannet_room_walls_keep_the_furniture(shared_data):
     ids = sorted(g for g, n in scene.instance_labels.items() if n in furniture)
     assert len(ids) == 22
     out = {}
-    for name, cfg in (("flat", SupportConfig()), ("columns", SupportConfig(wall_columns=True))):
+    for name, cfg in (("flat", SupportConfig(wall_columns=False)), ("columns", SupportConfig())):
         sup = find_support(den.cloud, cfg)
         walls = support_mask(pts, replace(sup, floor_plane=None))
         lost = np.array([walls[inst == g].mean() for g in ids])
