@@ -111,21 +111,10 @@ SWEEP = (None, 0.07, 0.05, 0.035)
 #: What was seen by looking at the contact sheet, with the run it was seen for (exported objects,
 #: matched furniture); printed only while a run gives the same counts (else: look again).
 LOOKED_AT = {
-    "counts": [42, 4],
+    "counts": [41, 4],
     "text": (
-        "What the picture shows (looked at on 2026-12-17, for a run with these counts): every one of the 22 "
-        "right-hand panels holds an exported mesh (before the oversize mesh fallback, 21 were empty), but none is "
-        "the right kind of object and every result says \"no good match\" (category unknown). The four matches: "
-        "the bar stool #28 (round seat, thin broken legs in the scan) as a tall open square bin; the low closed "
-        "table #34 (a dark box) as a closed cabinet on a short foot; the bed #37 (dark blue cover) as a boxy "
-        "armchair with arms; the tall flat cabinet #38 as a tall closed box. The misses are mostly pieces that "
-        "hold several objects or only part of one: trashcans #12 and #13 both overlap one tall bookshelf, "
-        "trashcan #14 and the small table #35 a wide bookshelf, the desk #7 a closed box, the couch #32 "
-        "(L-shaped, IoU 0.49) a low coffee table, the other stools a round bin, a rounded cabinet and a tall "
-        "cabinet on legs, nightstand #49 a low bookshelf, the low cabinets #41 and #42 lidded chests and #43 a "
-        "cabinet of drawers. The scan crops themselves are partial (ScanNet leaves stool legs and cabinet sides "
-        "unannotated or unseen), and small objects come out as tall shelves: the retrieval does not hold the "
-        "object's proportions on these real crops."),
+        'What the picture shows (looked at on 2026-12-17, for a run with these counts; the wall rule as the floor\'s, the remnant rules and the recalibrated confidence on): every right-hand panel holds an exported mesh, and now some say "ok" with a wrong category instead of "no good match". The four matches: the bar stool #28 (round seat, thin broken legs in the scan) as a tall open square bin, reported "bin"; the low table #34 as a low slatted bench-like frame ("unknown", a chair source); the bed #37 (dark blue cover) as a boxy armchair ("unknown", a sofa source); the tall flat cabinet #38 as a tall closed box, reported "shelf". Among the misses the desk #7 now overlaps a desk with a drawer pedestal (IoU 0.42, the right kind, not enough overlap); the rest are pieces holding several objects or part of one: trashcans #12 and #13 both overlap one tall bookshelf, trashcan #14 and the tv #15 chests of drawers, the small table #35 a wide bookshelf, the couch #32 (L-shaped, IoU 0.49) a low coffee table, the other stools a round bin, a rounded cabinet and a tall cabinet on legs, the cabinets #39-#43 shelves and lidded chests, the nightstands bookshelves. The scan crops themselves are partial (ScanNet leaves stool legs and cabinet sides unannotated or unseen), and small objects come out as tall shelves: the retrieval does not hold the object\'s proportions on these real crops.'
+    ),
 }
 
 
