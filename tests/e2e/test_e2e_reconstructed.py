@@ -7,9 +7,10 @@ A lighter reconstruction than the benchmark's (``benchmarks/bench_reconstructed.
 240x180, 2 cm voxels) to stay within a minute on 2 cores: 20 frames of 160x120, 2.5 cm voxels.
 
 Bounds: measured on these rooms with the bundled model, then set below with margin. Measured
-(2026-12-17): found 6/6 visible, category right 2/6 (room 2's cabinet and both chairs come out
-"unknown", chamfer 4-8 ×10⁻², i.e. wrong or merged objects; 2 spurious there), mesh better than
-Poisson 3/6. These are far below the issue's goals (category >= 90 %, better >= 80 %): the bounds guard
+(2026-12-17, after the remnant rules, the wall rule as the floor's and the recalibrated
+confidence): found 6/6 visible, category right 4/6 (room 2's cabinet comes out "unknown" from a
+sofa source, chamfer 5.8 ×10⁻², and one chair "unknown"; 1 spurious there; before those changes 2/6
+with 2 spurious), mesh better than Poisson 3/6. These are far below the issue's goals (category >= 90 %, better >= 80 %): the bounds guard
 against regressions, they do not certify the goals. The tiny stand-in model gets looser ones.
 """
 from __future__ import annotations
@@ -25,7 +26,7 @@ from scan2cad_jrd.synth.reconstructed import ReconstructionConfig
 SEEDS = (0, 2)
 CONFIG = ReconstructionConfig(n_frames=20, width=160, height=120, voxel_length=0.025, sdf_trunc=0.075)
 #: found share of the visible objects, category right share of the found, mesh-better-than-Poisson share
-BUNDLED = {"found": 0.8, "category": 0.15, "better": 0.3}
+BUNDLED = {"found": 0.8, "category": 0.5, "better": 0.3}
 TINY = {"found": 0.8, "category": 0.0, "better": 0.0}
 
 
