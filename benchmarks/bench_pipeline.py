@@ -54,10 +54,11 @@ def _load() -> float:
     return os.getloadavg()[0]
 
 
-def make_rooms(folder: Path, n: int, make_scan: Callable = synthetic_room_scan) -> Dict[str, Path]:
-    """n room scans ``room_<seed>.ply`` (``make_scan(seed)``) in folder/scans and their truths in folder/truth."""
+def make_rooms(folder: Path, n: int, make_scan: Callable = synthetic_room_scan, first_seed: int = 0) -> Dict[str, Path]:
+    """n room scans ``room_<seed>.ply`` (``make_scan(seed)``, seeds ``first_seed..``) in folder/scans and their
+    truths in folder/truth (kept when present)."""
     truths = {}
-    for seed in range(n):
+    for seed in range(first_seed, first_seed + n):
         name = f"room_{seed:03d}"
         ply = folder / "scans" / f"{name}.ply"
         truth = folder / "truth" / f"{name}.npz"

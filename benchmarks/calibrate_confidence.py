@@ -43,32 +43,18 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from scan2cad_jrd.demo import (evaluate_item, read_truth, synthetic_reconstructed_room_scan,  # noqa: E402
-                               synthetic_room_scan, write_truth)
-from scan2cad_jrd.io.points import write_points  # noqa: E402
+                               synthetic_room_scan)
 from scan2cad_jrd.models.confidence import FEATURES, ConfidenceConfig, confidence, fit_logistic  # noqa: E402
 from scan2cad_jrd.pipeline.executors import SerialExecutor  # noqa: E402
 from scan2cad_jrd.pipeline.runner import RunOptions, run_batch  # noqa: E402
 
+from bench_pipeline import make_rooms  # noqa: E402
 from provenance import header, publish  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "confidence_calibration.md"
 RIDGE = 1.0  # as bench_test_time_fit: a few hundred correlated samples; a weak ridge lets the
 # coverage weights trade off against each other
 KINDS = (("depth views", synthetic_room_scan), ("reconstructed", synthetic_reconstructed_room_scan))
-
-
-def make_rooms(folder: Path, seeds) -> Dict[str, Path]:
-    """Room scans ``room_<seed>.ply`` in folder/scans and their truths in folder/truth (kept when present)."""
-    truths = {}
-    for seed, make in seeds:
-        name = f"room_{seed:05d}"
-        ply, truth = folder / "scans" / f"{name}.ply", folder / "truth" / f"{name}.npz"
-        if not (ply.is_file() and truth.is_file()):
-            scan = make(seed)
-            write_points(ply, scan.cloud)
-            write_truth(truth, scan.truth)
-        truths[name] = truth
-    return truths
 
 
 def samples(folder: Path, kind: str, truths: Dict[str, Path]) -> List[dict]:
@@ -122,7 +108,7 @@ def weights_of(recs: List[dict]) -> ConfidenceConfig:
     return ConfidenceConfig(weights=tuple(float(v) for v in w))
 
 
-def report(recs: List[dict], argv=None, args=None) -> tuple:
+def report(recs: List[dict], argv=None, args=None) -> str:
     train = [r for r in recs if r["room"] % 2 == 0]
     test = [r for r in recs if r["room"] % 2 == 1]
     in_use, fitted = ConfidenceConfig(), weights_of(train)
@@ -156,7 +142,7 @@ def report(recs: List[dict], argv=None, args=None) -> tuple:
               "- in use before: `" + ", ".join(f"{w:.3g}" for w in in_use.weights) + "`",
               "- fitted on the even rooms: `" + ", ".join(f"{w:.3g}" for w in fitted.weights) + "`",
               "- refit on all (for `ConfidenceConfig.weights`): `" + ", ".join(f"{w:.3g}" for w in refit.weights) + "`", ""]
-    return "\n".join(lines), refit
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -178,7 +164,7 @@ def main() -> None:
     for kind, make in KINDS:
         folder = work / kind.replace(" ", "_")
         t0 = time.perf_counter()
-        truths = make_rooms(folder, [(s, make) for s in range(args.first_seed, args.first_seed + args.rooms)])
+        truths = make_rooms(folder, args.rooms, make, args.first_seed)
         print(f"{kind}: {len(truths)} rooms ready in {time.perf_counter() - t0:.0f} s; pipeline", flush=True)
         shutil.rmtree(folder / "out", ignore_errors=True)
         run_batch([folder / "scans"], folder / "out", executor=SerialExecutor(),
@@ -187,7 +173,7 @@ def main() -> None:
         print(f"{kind}: {len(recs)} objects so far", flush=True)
     if args.dump:
         args.dump.write_text(json.dumps(recs, indent=1, default=float))
-    text, refit = report(recs, args=args)
+    text = report(recs, args=args)
     publish(RESULTS, text)
     print(text)
     if args.work is None:
