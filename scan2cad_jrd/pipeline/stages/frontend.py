@@ -117,14 +117,20 @@ def latest_units(inputs: StageInputs) -> Optional[Dict[str, Any]]:
         path = inputs.upstream[name].outputs.get("frame")
         if path is None:
             continue
-        try:
-            doc = json.loads(Path(path).read_text(encoding="utf-8"))
-        except (OSError, ValueError) as e:
-            raise InputError(f"not a scan frame file ({e})", path) from e
-        if isinstance(doc, dict) and isinstance(doc.get(UNITS_KEY), dict):
+        doc = _frame_doc(Path(path))
+        if isinstance(doc.get(UNITS_KEY), dict):
             return dict(doc[UNITS_KEY])
     return None
 
+
+def _frame_doc(path: Path) -> Dict[str, Any]:
+    """The JSON content of the scan frame file ``path`` ({} when it is not an object); InputError
+    when it cannot be read or parsed."""
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise InputError(f"not a scan frame file ({e})", path) from e
+    return doc if isinstance(doc, dict) else {}
 
 
 def _latest_support_record(inputs: StageInputs) -> Dict[str, Any]:
@@ -132,12 +138,7 @@ def _latest_support_record(inputs: StageInputs) -> Dict[str, Any]:
     or {} when no frame records one."""
     if not any("frame" in r.outputs for r in inputs.upstream.values()):
         return {}
-    path = inputs.latest("frame")[1]
-    try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, ValueError) as e:
-        raise InputError(f"not a scan frame file ({e})", path) from e
-    support = doc.get("support") if isinstance(doc, dict) else None
+    support = _frame_doc(inputs.latest("frame")[1]).get("support")
     return support if isinstance(support, dict) else {}
 
 
