@@ -25,6 +25,8 @@ from typing import List, Optional, Sequence, Tuple
 import numpy as np
 from scipy.spatial import cKDTree
 
+from scan2cad_jrd.geometry.footprint import principal_extents
+
 
 @dataclass(frozen=True)
 class RemnantConfig:
@@ -56,16 +58,6 @@ class RemnantConfig:
             raise ValueError(f"RemnantConfig out of range: {self}")
 
 
-def _footprint_extents(xy: np.ndarray) -> Tuple[float, float]:
-    """(minor, major) extents of ``xy`` (K, 2) along its principal axes."""
-    if len(xy) < 3:
-        return 0.0, 0.0
-    centred = xy - xy.mean(0)
-    _, vecs = np.linalg.eigh(centred.T @ centred)  # ascending: column 0 is the minor axis
-    along = centred @ vecs
-    return float(np.ptp(along[:, 0])), float(np.ptp(along[:, 1]))
-
-
 def is_thin_panel(points: np.ndarray, config: RemnantConfig = RemnantConfig()) -> bool:
     """Whether ``points`` (K, 3) form a thin floor-standing panel (see module doc and
     :class:`RemnantConfig`)."""
@@ -73,7 +65,7 @@ def is_thin_panel(points: np.ndarray, config: RemnantConfig = RemnantConfig()) -
         return False
     if float(np.ptp(points, axis=0).max()) > config.max_size:
         return False
-    minor, major = _footprint_extents(points[:, :2])
+    minor, major = principal_extents(points[:, :2])
     return minor <= config.max_thickness and major >= config.min_elongation * max(minor, 1e-9)
 
 
@@ -120,7 +112,15 @@ def merge_remnants(points: np.ndarray, instances: List[np.ndarray], config: Remn
             continue
         dist = [float(cKDTree(points[instances[b]]).query(pts, k=1)[0].min()) for b in cand]
         target[a] = int(cand[int(np.argmin(dist))])
-    root = target.copy()
+    return join_by_target(instances, target)
+
+
+def join_by_target(instances: List[np.ndarray], target: np.ndarray) -> Tuple[List[np.ndarray], int]:
+    """Merge each of ``instances`` (index arrays) into the instance ``target`` (T,) int names for
+    it (itself: stays), following chains (a piece into a piece that joined further). Returns the
+    merged instances (sorted indices, in order of their first member) and how many were merged."""
+    n = len(instances)
+    root = np.asarray(target, np.int64).copy()
     for _ in range(n):
         root = target[root]
     groups: dict = {}
@@ -129,4 +129,4 @@ def merge_remnants(points: np.ndarray, instances: List[np.ndarray], config: Remn
     return [np.sort(np.concatenate(g)) for g in groups.values()], int(np.sum(root != np.arange(n)))
 
 
-__all__ = ["RemnantConfig", "is_thin_panel", "is_unsupported", "merge_remnants"]
+__all__ = ["RemnantConfig", "is_thin_panel", "is_unsupported", "merge_remnants", "join_by_target"]

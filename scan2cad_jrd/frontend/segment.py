@@ -36,7 +36,8 @@ from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
 from scan2cad_jrd.deps import open3d
 from scan2cad_jrd.errors import InputError, PathLike
 from scan2cad_jrd.frontend.denoise import voxel_representatives, voxel_size_for_target
-from scan2cad_jrd.frontend.remnants import RemnantConfig, is_thin_panel, merge_remnants
+from scan2cad_jrd.frontend.remnants import RemnantConfig, is_thin_panel, join_by_target, merge_remnants
+from scan2cad_jrd.geometry.footprint import principal_extents
 from scan2cad_jrd.io.points import POINT_SUFFIXES, read_points
 from scan2cad_jrd.structures import PointCloud
 
@@ -465,11 +466,7 @@ def merge_fragments(points: np.ndarray, instances: List[np.ndarray], config: Seg
 
 def footprint_width(xy: np.ndarray) -> float:
     """The extent of ``xy`` (K, 2) across its principal axis (its minor footprint extent, m)."""
-    if len(xy) < 3:
-        return 0.0
-    centred = xy - xy.mean(0)
-    _, vecs = np.linalg.eigh(centred.T @ centred)
-    return float(np.ptp(centred @ vecs[:, 0]))
+    return principal_extents(xy)[0]
 
 
 def gap_below(top: np.ndarray, piece: np.ndarray, margin: float) -> float:
@@ -527,14 +524,7 @@ def merge_enclosed(points: np.ndarray, instances: List[np.ndarray], config: Segm
             if near or (leg and gap_below(points[instances[b]], pts, config.eps) <= config.leg_gap):
                 target[a] = b
                 break
-    root = target.copy()
-    for _ in range(n):  # follow chains (a piece merged into a piece that merged further)
-        root = target[root]
-    groups: dict = {}
-    for i, r in enumerate(root):
-        groups.setdefault(int(r), []).append(instances[i])
-    merged = [np.sort(np.concatenate(g)) for g in groups.values()]
-    return merged, int(np.sum(root != np.arange(n)))
+    return join_by_target(instances, target)
 
 
 def keep_instance(points: np.ndarray, config: SegmentConfig, warnings: List[str], log: bool = True) -> bool:

@@ -114,4 +114,16 @@ def min_area_rectangle(xy: np.ndarray) -> Rectangle:
     return Rectangle(angle, center, ext[best].copy(), float(areas[best]))
 
 
-__all__ = ["Rectangle", "min_area_rectangle", "footprint_angle"]
+def principal_extents(xy: np.ndarray) -> tuple:
+    """(minor, major) extents (floats) of ``xy`` (K, 2) along its principal axes (0, 0 for fewer
+    than 3 points): a cheap footprint width and length, not the minimum-area rectangle's."""
+    xy = np.asarray(xy, np.float64)
+    if len(xy) < 3:
+        return 0.0, 0.0
+    centred = xy - xy.mean(0)
+    _, vecs = np.linalg.eigh(centred.T @ centred)  # ascending: column 0 is the minor axis
+    along = centred @ vecs
+    return float(np.ptp(along[:, 0])), float(np.ptp(along[:, 1]))
+
+
+__all__ = ["Rectangle", "min_area_rectangle", "footprint_angle", "principal_extents"]
