@@ -216,25 +216,26 @@ def write_clean_mesh(path: Path, mesh: CleanMesh, vertex_colors: Optional[np.nda
                      part_names: Optional[Sequence[str]] = None) -> Path:
     """Write a CleanMesh with its vertex normals as PLY (binary) or OBJ, atomically.
 
-    part_names : OBJ only: one object and group (``o <name>`` / ``g <name>``) per part (indices of
+    vertex_colors : PLY only. part_names : OBJ only: one object and group (``o <name>`` / ``g <name>``) per part (indices of
     ``mesh.face_part``), in part order; without it the OBJ is one unnamed mesh.
     """
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".ply", ".obj"):
         raise ValueError(f"write_clean_mesh writes .ply or .obj, got {path.name!r}")
-    tm = trimesh.Trimesh(vertices=mesh.vertices, faces=mesh.faces, vertex_normals=mesh.vertex_normals, process=False)
-    if vertex_colors is not None:
-        tm.visual = trimesh.visual.ColorVisuals(tm, vertex_colors=np.asarray(vertex_colors))
     with atomic_path(path) as tmp:
         if suffix == ".ply":
+            tm = trimesh.Trimesh(vertices=mesh.vertices, faces=mesh.faces, vertex_normals=mesh.vertex_normals,
+                                 process=False)
+            if vertex_colors is not None:
+                tm.visual = trimesh.visual.ColorVisuals(tm, vertex_colors=np.asarray(vertex_colors))
             tmp.write_bytes(tm.export(file_type="ply", encoding="binary", vertex_normal=True))
         else:
-            tmp.write_text(_grouped_obj(mesh, part_names), encoding="utf-8")
+            tmp.write_text(_obj_text(mesh, part_names), encoding="utf-8")
     return path
 
 
-def _grouped_obj(mesh: CleanMesh, part_names: Optional[Sequence[str]]) -> str:
+def _obj_text(mesh: CleanMesh, part_names: Optional[Sequence[str]]) -> str:
     """OBJ text of ``mesh`` with its own vertex normals (``vn``, one per vertex, faces ``a//a``) and,
     with ``part_names``, one ``o``/``g`` pair per part (``g`` for readers that only know groups).
 
