@@ -70,7 +70,7 @@ from scan2cad_jrd.geometry.canonical import fit_normalization
 from scan2cad_jrd.geometry.chamfer import chamfer_distance
 from scan2cad_jrd.geometry.resample import resample
 from scan2cad_jrd.geometry.surface import sample_surface
-from scan2cad_jrd.models.confidence import FEATURES, ConfidenceConfig, confidence, fit_logistic
+from scan2cad_jrd.models.confidence import FEATURES, ConfidenceConfig, confidence, fit_logistic, reliability_bins
 from scan2cad_jrd.models.fitting import FitObject, Fitter, FittingConfig
 from scan2cad_jrd.models.test_time_fit import TestTimeFitConfig, scene_viewpoint
 from scan2cad_jrd.synth import scenes as scn
@@ -218,11 +218,7 @@ def calibrate(calib: List[dict]) -> Dict:
         conf = np.array([confidence(it["features"], cfg) for it in items])
         right = np.array([it["right"] for it in items])
         ok = conf >= cfg.ok_threshold
-        bins = []
-        for lo in np.arange(0, 1, 0.2):
-            sel = (conf >= lo) & (conf < lo + 0.2 + (1e-9 if lo >= 0.8 else 0))
-            bins.append((float(lo), int(sel.sum()), float(right[sel].mean()) if sel.any() else float("nan"),
-                         float(conf[sel].mean()) if sel.any() else float("nan")))
+        bins = reliability_bins(conf, right)
         out[name] = {"n": int(len(items)), "n_right": int(right.sum()),
                      "precision_ok": float(right[ok].mean()) if ok.any() else float("nan"),
                      "recall_ok": float(ok[right].mean()) if right.any() else float("nan"),

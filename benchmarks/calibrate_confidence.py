@@ -44,7 +44,7 @@ sys.path.insert(0, str(ROOT))
 
 from scan2cad_jrd.demo import (evaluate_item, read_truth, synthetic_reconstructed_room_scan,  # noqa: E402
                                synthetic_room_scan)
-from scan2cad_jrd.models.confidence import FEATURES, ConfidenceConfig, confidence, fit_logistic  # noqa: E402
+from scan2cad_jrd.models.confidence import FEATURES, ConfidenceConfig, confidence, fit_logistic, reliability_bins  # noqa: E402
 from scan2cad_jrd.pipeline.executors import SerialExecutor  # noqa: E402
 from scan2cad_jrd.pipeline.runner import RunOptions, run_batch  # noqa: E402
 
@@ -87,11 +87,7 @@ def scores(recs: List[dict], cfg: ConfidenceConfig) -> dict:
     right = np.array([r["right"] for r in recs], bool)
     found = np.array([r["found"] for r in recs], bool)
     ok = conf >= cfg.ok_threshold
-    bins = []
-    for lo in np.arange(0, 1, 0.2):
-        sel = (conf >= lo) & (conf < lo + 0.2 + (1e-9 if lo >= 0.79 else 0))
-        bins.append((float(lo), int(sel.sum()), float(right[sel].mean()) if sel.any() else float("nan"),
-                     float(conf[sel].mean()) if sel.any() else float("nan")))
+    bins = reliability_bins(conf, right)
     nan = float("nan")
     return {"n": int(len(recs)), "n_right": int(right.sum()), "n_found": int(found.sum()),
             "precision_ok": float(right[ok].mean()) if ok.any() else nan,

@@ -172,5 +172,22 @@ def fit_logistic(x: np.ndarray, y: np.ndarray, l2: float = 1e-2, iterations: int
     return w
 
 
+def reliability_bins(conf: np.ndarray, right: np.ndarray, width: float = 0.2) -> List[Tuple[float, int, float, float]]:
+    """The reliability table of confidences ``conf`` (M,) in [0, 1] against outcomes ``right`` (M,)
+    bool: per bin ``[lo, lo + width)`` (the last one closed at 1) ``(lo, count, share right, mean
+    confidence)``, NaN shares for an empty bin; a calibrated confidence has share ≈ mean."""
+    conf = np.asarray(conf, np.float64)
+    right = np.asarray(right, bool)
+    if conf.shape != right.shape or conf.ndim != 1:
+        raise ValueError(f"need conf (M,) and right (M,), got {conf.shape}, {right.shape}")
+    bins = []
+    for lo in np.arange(0, 1, width):
+        last = lo + width >= 1 - 1e-9
+        sel = (conf >= lo) & ((conf <= 1.0) if last else (conf < lo + width))
+        bins.append((float(lo), int(sel.sum()), float(right[sel].mean()) if sel.any() else float("nan"),
+                     float(conf[sel].mean()) if sel.any() else float("nan")))
+    return bins
+
+
 __all__ = ["FEATURES", "ConfidenceConfig", "CategorySizes", "size_features", "category_sizes", "size_d2",
-           "plausible_scale", "confidence", "verdict", "scan_size_warning", "fit_logistic"]
+           "plausible_scale", "confidence", "verdict", "scan_size_warning", "fit_logistic", "reliability_bins"]
